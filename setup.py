@@ -1,0 +1,30 @@
+"""ament_python package: `colcon build` installs the nodes to lib/svm_friction_ros for `ros2 run`."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "svm_friction_ros"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "bench"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="svm_friction_ros developers",
+    maintainer_email="dev@svm-friction-ros.invalid",
+    description="PD + SVM friction compensation on an emulated 1 kHz servo loop",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            # ROS nodes (ros2 run svm_friction_ros <name>)
+            # project commands
+            "reproduce_paper = svm_friction_ros.reproduce:main",
+        ],
+    },
+)

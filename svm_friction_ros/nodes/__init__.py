@@ -1,0 +1,1 @@
+"""rclpy shells around the core: one small Node class per file."""

@@ -1,0 +1,176 @@
+"""Real node processes for ROS tests: isolated domain, localhost discovery, deadlines, clean-up.
+
+Every ROS test starts the package's console scripts as separate processes (never mocks), waits on
+conditions with a deadline (never fixed sleeps as the assertion), and leaves no process behind.
+"""
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "config"
+BIN = Path(sys.executable).parent
+
+
+def isolated_ros_env(domain_id: int) -> dict:
+    """Environment for a test graph: its own domain, discovery limited to this host."""
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    return env
+
+
+def free_domain_id() -> int:
+    """A domain id unlikely to be in use by a concurrent test run (pid-salted random)."""
+    rng = random.Random(os.getpid() * 7919 + time.monotonic_ns())
+    return rng.randint(1, 100)
+
+
+def wait_for(condition, timeout: float, interval: float = 0.02, what: str = "condition"):
+    """Poll `condition()` until it returns a truthy value or the deadline passes."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(interval)
+    raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {what}")
+
+
+class NodeProcess:
+    """One console-script node started as a real process with `--ros-args`; output kept in a log file."""
+
+    def __init__(self, executable: str, env: dict, log_dir: Path, ros_args=(), args=()):
+        self.name = executable
+        self.log_path = Path(log_dir) / f"{executable}-{time.monotonic_ns()}.log"
+        cmd = [str(BIN / executable), *args]
+        if ros_args:
+            cmd += ["--ros-args", *ros_args]
+        self._log = open(self.log_path, "wb")
+        self.proc = subprocess.Popen(cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT,
+                                     start_new_session=True)
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            self.proc.send_signal(sig)
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
+        """Ask the node to stop (SIGINT by default), escalate to SIGKILL after `timeout`."""
+        if self.alive():
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+        self._log.close()
+        return self.proc.returncode
+
+
+class RosGraph:
+    """The processes of one test, all on one isolated domain; `close()` ends every one of them."""
+
+    def __init__(self, log_dir: Path, domain_id: int | None = None):
+        self.domain_id = free_domain_id() if domain_id is None else domain_id
+        self.env = isolated_ros_env(self.domain_id)
+        self.log_dir = Path(log_dir)
+        self.nodes: list[NodeProcess] = []
+
+    def start(self, executable: str, params_file: Path | None = None, params: dict | None = None,
+              args=(), extra_ros_args=()) -> NodeProcess:
+        ros_args = []
+        if params_file is not None:
+            ros_args += ["--params-file", str(params_file)]
+        for key, value in (params or {}).items():
+            ros_args += ["-p", f"{key}:={_ros_arg_value(value)}"]
+        ros_args += list(extra_ros_args)
+        node = NodeProcess(executable, self.env, self.log_dir, ros_args=ros_args, args=args)
+        self.nodes.append(node)
+        return node
+
+    def close(self) -> None:
+        for node in reversed(self.nodes):
+            node.stop()
+
+
+def _ros_arg_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return value
+    return repr(value)
+
+
+class RosProbe:
+    """An in-test rclpy node on the graph's domain, for subscribing and calling parameter services."""
+
+    def __init__(self, graph: RosGraph, name: str = "test_probe"):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=graph.domain_id)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, condition, timeout: float, what: str = "condition"):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            value = condition()
+            if value:
+                return value
+            self.executor.spin_once(timeout_sec=0.01)
+        raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {what}")
+
+    def collect(self, msg_type, topic: str, qos=10) -> list:
+        """Subscribe and append every received message to the returned list."""
+        received: list = []
+        self.node.create_subscription(msg_type, topic, received.append, qos)
+        return received
+
+    def set_parameters(self, node_name: str, values: dict, timeout: float = 10.0):
+        """Set parameters through the node's standard `set_parameters` service; returns the results."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        client = self.node.create_client(SetParameters, f"/{node_name}/set_parameters")
+        self.spin_until(lambda: client.service_is_ready(), timeout, f"{node_name}/set_parameters")
+        request = SetParameters.Request()
+        request.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+        future = client.call_async(request)
+        self.spin_until(future.done, timeout, "set_parameters response")
+        return future.result().results
+
+    def get_parameters(self, node_name: str, names: list[str], timeout: float = 10.0) -> dict:
+        from rcl_interfaces.srv import GetParameters
+        from rclpy.parameter import parameter_value_to_python
+
+        client = self.node.create_client(GetParameters, f"/{node_name}/get_parameters")
+        self.spin_until(lambda: client.service_is_ready(), timeout, f"{node_name}/get_parameters")
+        future = client.call_async(GetParameters.Request(names=names))
+        self.spin_until(future.done, timeout, "get_parameters response")
+        return {n: parameter_value_to_python(v) for n, v in zip(names, future.result().values)}
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
