@@ -1,0 +1,116 @@
+"""The PD + SVM tracking law (16): u = −kp·e − kd·ė + f̂(ẋ).
+
+One object serves the offline simulation and the ROS controller node, so both compute the same
+torque from the same sample. Gains and options are plain attributes with validating setters, so a
+node can change them between two samples (a rejected value raises ``ValueError`` and leaves the
+controller unchanged).
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Optional, Protocol
+
+
+class FrictionEstimator(Protocol):
+    """What the controller needs from the SVR: a fast scalar prediction f̂(v)."""
+
+    def predict_one(self, v: float) -> float: ...
+
+
+class Reference(Protocol):
+    def sample(self, t: float) -> tuple[float, float, float]: ...
+
+
+class ControlOutput(NamedTuple):
+    """Everything one sample of (16) computed, for the command and the diagnostic topics."""
+
+    torque: float
+    position_error: float
+    velocity_error: float
+    friction_estimate: float
+    reference_position: float
+    reference_velocity: float
+    reference_acceleration: float
+    compensation_velocity: float
+
+
+COMPENSATION_INPUTS = ("measured", "desired")
+
+
+def _gain(name: str, value: float) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value}")
+    return value
+
+
+class PDSVMController:
+    """u = −kp·e − kd·ė + f̂(v), e = x − x_d, ė = ẋ − ẋ_d, then clipped to ±torque_limit.
+
+    ``estimator`` None gives the PD law alone (f̂ = 0). ``compensation_input`` chooses v: the
+    measured velocity ẋ as in (16), or the desired ẋ_d — a feedforward that does not feed
+    velocity noise through the steep part of f̂ near ẋ = 0.
+    """
+
+    def __init__(self, kp: float, kd: float, reference: Reference,
+                 estimator: Optional[FrictionEstimator] = None,
+                 compensation_input: str = "measured", torque_limit: float = math.inf):
+        self.kp = kp
+        self.kd = kd
+        self.reference = reference
+        self.estimator = estimator
+        self.compensation_input = compensation_input
+        self.torque_limit = torque_limit
+
+    @property
+    def kp(self) -> float:
+        return self._kp
+
+    @kp.setter
+    def kp(self, value: float) -> None:
+        self._kp = _gain("kp", value)
+
+    @property
+    def kd(self) -> float:
+        return self._kd
+
+    @kd.setter
+    def kd(self, value: float) -> None:
+        self._kd = _gain("kd", value)
+
+    def set_gains(self, kp: float, kd: float) -> None:
+        """Change both gains at once; neither changes if either is invalid."""
+        kp, kd = _gain("kp", kp), _gain("kd", kd)
+        self._kp, self._kd = kp, kd
+
+    @property
+    def compensation_input(self) -> str:
+        return self._compensation_input
+
+    @compensation_input.setter
+    def compensation_input(self, value: str) -> None:
+        if value not in COMPENSATION_INPUTS:
+            raise ValueError(f"compensation_input must be one of {COMPENSATION_INPUTS}, got {value!r}")
+        self._use_measured = value == "measured"
+        self._compensation_input = value
+
+    @property
+    def torque_limit(self) -> float:
+        return self._torque_limit
+
+    @torque_limit.setter
+    def torque_limit(self, value: float) -> None:
+        value = float(value)
+        if not value > 0.0:  # also rejects NaN; +inf means no limit
+            raise ValueError(f"torque_limit must be > 0 (inf for none), got {value}")
+        self._torque_limit = value
+
+    def command(self, t: float, position: float, velocity: float) -> ControlOutput:
+        xd, vd, ad = self.reference.sample(t)
+        e, de = position - xd, velocity - vd
+        v = velocity if self._use_measured else vd
+        f_hat = 0.0 if self.estimator is None else float(self.estimator.predict_one(v))
+        u = -self._kp * e - self._kd * de + f_hat
+        limit = self._torque_limit
+        u = min(max(u, -limit), limit)
+        return ControlOutput(u, e, de, f_hat, xd, vd, ad, v)

@@ -1,0 +1,62 @@
+"""Theorem 1 numbers against the paper's formulas written out here, and the bound on a real run."""
+import math
+
+import numpy as np
+import pytest
+
+from svm_friction_ros.stability import stability_report
+
+PAPER = dict(mass=0.0022, epsilon=1e-4, max_acceleration=1.0, kp=5.0, kd=1.0)
+
+
+def test_paper_gains_satisfy_19_and_20_with_lambdas_by_hand():
+    r = stability_report(**PAPER)
+    assert r.condition_19 and r.condition_20 and r.stable
+    rho = 1e-4 + 0.0022 * 1.0                                       # (18)
+    assert r.kp_required == pytest.approx(max(2 * 0.0022, rho / 2))  # (19)
+    assert r.kd_required == pytest.approx(0.0022 + rho / 2)          # (20)
+    assert r.lambda1 == pytest.approx(0.0022 / 4)
+    assert r.lambda2 == pytest.approx((0.0022 + 5 + 1) / 2)
+    assert r.lambda3 == pytest.approx(min(5 - rho / 2, 1 - 0.0022 - rho / 2))
+    assert r.lambda4 == pytest.approx(rho)
+    l1, l2, l3, l4 = 0.00055, 3.0011, 1 - 0.0022 - 0.00115, 0.0023
+    assert r.decay_rate == pytest.approx(l3 / l2)
+    assert r.ultimate_bound == pytest.approx(math.sqrt(l2 * l4 / (l1 * l3)))
+    assert r.paper_decay_rate == pytest.approx(l3)
+    assert r.paper_ultimate_bound == pytest.approx(math.sqrt(l4 / (l1 * l3)))
+
+
+@pytest.mark.parametrize("kp, kd, ok19, ok20", [(0.004, 1.0, False, True), (5.0, 0.003, True, False),
+                                                 (0.0044, 0.00335, False, False)])
+def test_violated_conditions_give_no_bound(kp, kd, ok19, ok20):
+    r = stability_report(0.0022, 1e-4, 1.0, kp, kd)
+    assert (r.condition_19, r.condition_20) == (ok19, ok20)
+    assert not r.stable and r.ultimate_bound == math.inf
+    with pytest.raises(ValueError):
+        r.error_bound(1.0, 0.0, 0.0)
+
+
+def test_lambda_bounds_of_24_hold_on_random_errors():
+    r = stability_report(**PAPER)
+    rng = np.random.default_rng(1)
+    for e, de in rng.normal(scale=[0.1, 1.0], size=(2000, 2)):
+        V = 0.5 * 0.0022 * de**2 + 0.0022 * de * e + 0.5 * 6.0 * e**2   # (21)
+        assert r.lyapunov(e, de) == pytest.approx(V)
+        norm2 = e * e + de * de
+        assert r.lambda1 * norm2 <= V <= r.lambda2 * norm2
+
+
+def test_bound_holds_on_the_error_ode_driven_by_worst_case_rho():
+    """m ë + kp e + kd ė = ρ (17) with |ρ| = λ4 switching to push V up: the corrected bound holds."""
+    r = stability_report(**PAPER)
+    m, kp, kd, rho = 0.0022, 5.0, 1.0, r.lambda4
+    e, de, dt = 0.0, -1.0, 1e-6
+    worst = 0.0
+    for k in range(200_000):
+        # ρ·(ė + e) is the only term of V̇ that ρ enters (26): choose its sign to maximise it
+        push = rho if de + e >= 0 else -rho
+        dde = (push - kp * e - kd * de) / m
+        e, de = e + dt * de, de + dt * dde
+        if k % 1000 == 0:
+            worst = max(worst, math.hypot(e, de) / r.error_bound((k + 1) * dt, 0.0, -1.0))
+    assert worst <= 1.0
