@@ -1,0 +1,218 @@
+"""The emulated servo against independent references (solve_ivp on the paper's equations written
+out again in plant_reference.py), the stick logic of the set-valued law, and the hardware options."""
+import math
+
+import numpy as np
+import pytest
+
+import plant_reference as ref
+from svm_friction_ros.friction import LuGreFriction, StribeckFriction, friction_from_parameters
+from svm_friction_ros.plant import HardwareOptions, ServoPlant
+
+T = 1e-3
+FS_POS, FS_NEG = 0.5735, 0.5123  # Table 2 stiction levels
+
+
+def run_closed_loop(plant, samples, controller=ref.paper_pd_torque):
+    """Per-sample arrays (position, velocity, friction, torque) of the plant under ``controller``,
+    sample 0 being the initial state."""
+    rows = [(plant.position, plant.velocity, plant.friction_force, 0.0)]
+    for _ in range(samples):
+        torque = plant.step(controller(plant.time, plant.position, plant.velocity))
+        rows.append((plant.position, plant.velocity, plant.friction_force, torque))
+    return np.array(rows).T
+
+
+def run_constant_torque(plant, torque, samples):
+    position, velocity, friction, _ = run_closed_loop(plant, samples, lambda *_: torque)
+    return position, velocity, friction
+
+
+def table2_plant(**kwargs):
+    return ServoPlant(ref.TABLE2_MASS, StribeckFriction.table2(), **kwargs)
+
+
+# --- LuGre (Table 1) --------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def lugre_pd_10s():
+    """The Table 1 system under the paper's PD law for 10 s: plant and Radau reference."""
+    samples = 10_000
+    plant = run_closed_loop(ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1()), samples)
+    return plant, ref.lugre_closed_loop(samples)
+
+
+def test_lugre_pd_run_matches_radau_at_every_sample(lugre_pd_10s):
+    (position, velocity, _, _), reference = lugre_pd_10s
+    assert np.max(np.abs(position - reference[:, 0])) <= 1e-6
+    assert np.max(np.abs(velocity - reference[:, 1])) <= 1e-5
+    # the run crosses zero velocity (the kink of the LuGre right-hand side) several times
+    assert np.count_nonzero(np.diff(np.sign(reference[:, 1])) != 0) >= 3
+
+
+def test_lugre_friction_force_is_the_friction_of_the_sample_state(lugre_pd_10s):
+    (_, _, friction, _), reference = lugre_pd_10s
+    expected = [ref.lugre_friction(v, z)[0] for _, v, z in reference]
+    assert np.max(np.abs(friction - expected)) <= 1e-5
+
+
+def test_lugre_stays_accurate_with_ten_times_stiffer_bristles():
+    """Error control, not a tuned substep count: σ0 ×10 still matches Radau."""
+    parameters = dict(ref.TABLE1, sigma0=2600.0)
+    samples = 1500
+    plant = ServoPlant(ref.TABLE1_MASS, friction_from_parameters("lugre", {"sigma0": 2600.0}))
+    position = run_closed_loop(plant, samples)[0]
+    reference = ref.lugre_closed_loop(samples, parameters=parameters)
+    assert np.max(np.abs(position - reference[:, 0])) <= 1e-6
+
+
+# --- Set-valued Stribeck (Table 2) ------------------------------------------------------------
+
+# 0.55 sticks while −0.55 breaks away: the stiction bounds [−fs⁻, fs⁺] are asymmetric
+@pytest.mark.parametrize("torque", [0.0, 0.3, -0.3, 0.99 * FS_POS, -0.99 * FS_NEG, FS_POS, -FS_NEG, 0.55])
+def test_stribeck_sticks_for_a_second_under_torque_within_the_stiction_bounds(torque):
+    plant = table2_plant(position=0.25)
+    position, velocity, friction = run_constant_torque(plant, torque, 1000)
+    assert np.all(velocity == 0.0)
+    assert np.all(position == 0.25)
+    assert np.all(friction[1:] == torque)  # the reaction holds the mass
+
+
+@pytest.mark.parametrize("torque, direction", [(1.01 * FS_POS, 1), (-1.01 * FS_NEG, -1), (-0.55, -1)])
+def test_stribeck_breaks_away_in_the_direction_of_the_torque(torque, direction):
+    position, velocity, _ = run_constant_torque(table2_plant(), torque, 200)
+    assert np.all(direction * velocity[1:] > 0.0)
+    assert np.all(direction * np.diff(position) > 0.0)
+
+
+@pytest.fixture(scope="module")
+def stribeck_pd_10s():
+    samples = 10_000
+    return run_closed_loop(table2_plant(), samples), ref.stribeck_closed_loop(samples)
+
+
+def test_stribeck_pd_run_matches_the_event_driven_reference(stribeck_pd_10s):
+    (position, velocity, _, _), reference = stribeck_pd_10s
+    assert np.max(np.abs(position - reference[:, 0])) <= 1e-6
+    assert np.max(np.abs(velocity - reference[:, 1])) <= 1e-5
+    np.testing.assert_array_equal(velocity == 0.0, reference[:, 1] == 0.0)
+
+
+def test_stribeck_sine_tracking_sticks_at_each_velocity_reversal(stribeck_pd_10s):
+    (_, velocity, friction, torque), _ = stribeck_pd_10s
+    stuck = velocity == 0.0
+    t = np.arange(velocity.size) * T
+    for reversal in np.pi / 2 + np.pi * np.arange(3):  # ẋ_d = cos t changes sign
+        window = stuck & (np.abs(t - reversal) < 0.6)
+        longest = max((len(run) for run in np.split(window, np.flatnonzero(~window)) if run.size), default=0)
+        assert longest >= 50, f"no stick phase of ≥ 50 samples near t = {reversal:.2f} s"
+    np.testing.assert_array_equal(friction[stuck][1:], torque[stuck][1:])  # reaction = held torque
+    moving = ~stuck
+    expected = StribeckFriction.table2().static_map(velocity[moving])
+    np.testing.assert_allclose(friction[moving], expected, rtol=0, atol=1e-12)
+
+
+def test_stribeck_slip_to_rest_matches_solve_ivp_with_events():
+    """From 0.8 rad/s with no torque the mass slides to rest inside a sample and sticks there."""
+    samples = 400
+    position, velocity, _ = run_constant_torque(table2_plant(velocity=0.8), 0.0, samples)
+    reference = ref.stribeck_hold_torque((0.0, 0.8), 0.0, samples, T)
+    assert np.max(np.abs(position - reference.positions)) <= 1e-9
+    stop = np.flatnonzero(velocity == 0.0)[0]
+    assert (stop - 1) * T < reference.rest_time < stop * T
+    assert position[stop] == position[-1] == pytest.approx(reference.rest_position, abs=1e-10)
+
+
+def test_stribeck_reverses_without_sticking_when_the_torque_exceeds_the_other_bound():
+    samples = 300
+    position, velocity, _ = run_constant_torque(table2_plant(velocity=0.3), -0.8, samples)
+    reference = ref.stribeck_hold_torque((0.0, 0.3), -0.8, samples, T)
+    assert not np.any(velocity == 0.0)
+    assert velocity[-1] < 0.0
+    assert np.max(np.abs(position - reference.positions)) <= 1e-9
+    assert np.max(np.abs(velocity - reference.velocities)) <= 1e-7
+
+
+# --- Sample clock, torque, hardware options ---------------------------------------------------
+
+def test_step_advances_the_sample_clock_and_returns_the_applied_torque():
+    plant = ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1(), sample_period=2e-3)
+    for k in range(1, 4):
+        assert plant.step(0.1 * k) == 0.1 * k
+        assert plant.sample_index == k and plant.time == k * 2e-3
+
+
+@pytest.mark.parametrize("torque", [math.nan, math.inf, -math.inf])
+def test_non_finite_torque_is_refused_and_changes_nothing(torque):
+    plant = table2_plant(velocity=0.2)
+    with pytest.raises(ValueError, match="finite"):
+        plant.step(torque)
+    assert (plant.sample_index, plant.position, plant.velocity) == (0, 0.0, 0.2)
+
+
+def test_torque_saturation_clips_and_the_plant_sees_the_clipped_torque():
+    limited = table2_plant(hardware=HardwareOptions(torque_limit=0.7))
+    free = table2_plant()
+    for command in (2.0, 2.0, -5.0, 0.3):
+        applied = limited.step(command)
+        assert applied == max(-0.7, min(0.7, command))
+        free.step(applied)
+        assert (limited.position, limited.velocity) == (free.position, free.velocity)
+
+
+def test_defaults_measure_the_exact_state():
+    plant = ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1())
+    for k in range(300):
+        plant.step(ref.paper_pd_torque(plant.time, *plant.measure()))
+        assert plant.measure() == (plant.position, plant.velocity)
+
+
+def test_encoder_quantises_position_and_differentiates_it_backward():
+    resolution = 2 * math.pi / 4096
+    plant = table2_plant(hardware=HardwareOptions(encoder_resolution=resolution, velocity_from_encoder=True))
+    assert plant.measure() == (0.0, 0.0)
+    previous = 0.0
+    for _ in range(500):
+        plant.step(0.7)
+        position, velocity = plant.measure()
+        counts = position / resolution
+        assert counts == pytest.approx(round(counts), abs=1e-9)
+        assert abs(position - plant.position) <= resolution / 2 + 1e-15
+        assert velocity == pytest.approx((position - previous) / T, rel=1e-12)
+        previous = position
+    assert plant.measure() == plant.measure()  # one reading per sample
+
+
+def test_measurement_noise_is_seeded_reproducible_and_leaves_the_true_state_alone():
+    def noisy_run(seed):
+        plant = ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1(),
+                           hardware=HardwareOptions(position_noise=1e-4, velocity_noise=1e-2, seed=seed))
+        rows = []
+        for _ in range(2000):
+            plant.step(0.3 * math.sin(plant.time))
+            rows.append((*plant.measure(), plant.position, plant.velocity))
+        return np.array(rows).T
+
+    first, again, other = noisy_run(7), noisy_run(7), noisy_run(8)
+    np.testing.assert_array_equal(first, again)
+    assert not np.array_equal(first[:2], other[:2])
+    np.testing.assert_array_equal(first[2:], other[2:])  # noise is on the sensors only
+    assert np.std(first[0] - first[2]) == pytest.approx(1e-4, rel=0.1)
+    assert np.std(first[1] - first[3]) == pytest.approx(1e-2, rel=0.1)
+
+
+@pytest.mark.parametrize("options", [dict(torque_limit=0.0), dict(torque_limit=math.nan),
+                                     dict(encoder_resolution=-1e-3), dict(position_noise=math.inf),
+                                     dict(velocity_noise=-1.0), dict(seed=-1), dict(seed=1.5),
+                                     dict(velocity_from_encoder="yes")])
+def test_hardware_options_are_validated(options):
+    with pytest.raises(ValueError, match=next(iter(options))):
+        HardwareOptions(**options)
+
+
+@pytest.mark.parametrize("arguments", [dict(mass=0.0), dict(mass=math.nan), dict(sample_period=-1e-3),
+                                       dict(velocity=math.inf), dict(friction="lugre")])
+def test_plant_arguments_are_validated(arguments):
+    kwargs = dict(mass=ref.TABLE1_MASS, friction=LuGreFriction.table1()) | arguments
+    with pytest.raises(ValueError, match=next(iter(arguments))):
+        ServoPlant(**kwargs)
