@@ -10,7 +10,7 @@ from svm_friction_ros.friction import LuGreFriction, StribeckFriction
 from svm_friction_ros.metrics import (RunMetrics, compute_metrics, metrics_markdown, read_metrics_csv,
                                       write_metrics_csv)
 from svm_friction_ros.plant import HardwareOptions, ServoPlant
-from svm_friction_ros.reference import SineReference
+from svm_friction_ros.reference import SineReference, VelocityStaircase
 from svm_friction_ros.simulation import Trajectory, simulate
 
 NOISY = HardwareOptions(position_noise=1e-4, velocity_noise=1e-3, torque_limit=0.4, seed=7)
@@ -82,6 +82,7 @@ def test_metrics_tables_round_trip(tmp_path):
     assert read_metrics_csv(tmp_path / "m.csv") == rows
     table = metrics_markdown(rows).splitlines()
     assert "| a | 1 | 2 | 3 | 4 | 5 |" in table and "| b | 0.3333 | 1e-07 | 0.25 | 7 | 0 |" in table
+    assert {line.replace("\\|", "").count("|") for line in table[2:]} == {7}  # one cell per column
 
 
 def test_trajectory_save_load_and_csv(tmp_path):
@@ -123,3 +124,15 @@ def test_load_refuses_bad_files_naming_them(tmp_path):
     np.savez(tmp_path / "ragged.npz", **arrays)
     with pytest.raises(ValueError, match="ragged.npz.*lengths"):
         Trajectory.load(tmp_path / "ragged.npz")
+
+
+def test_staircase_plateaus_identify_the_static_friction_map():
+    """What the staircase is for: settled on a plateau (ė = 0, ẍ = 0), (1) gives u = f_ss(ẋ_d)."""
+    reference = VelocityStaircase(levels=(0.1, 0.5), dwell=2.0, transition=0.3)
+    friction = LuGreFriction.table1()
+    trajectory = simulate(ServoPlant(0.0022, friction), PDSVMController(5.0, 1.0, reference),
+                          reference.duration)
+    for plateau in reference.plateaus:
+        settled = (trajectory.t > plateau.end - 0.5) & (trajectory.t < plateau.end)
+        torque = trajectory.torque[settled].mean()
+        assert torque == pytest.approx(friction.static_map(np.array([plateau.velocity]))[0], rel=1e-3)
