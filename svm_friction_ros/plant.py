@@ -58,7 +58,8 @@ class HardwareOptions:
 
     def __post_init__(self):
         if not (isinstance(self.torque_limit, (int, float)) and self.torque_limit > 0.0):
-            raise ValueError(f"torque_limit must be > 0 (inf = no saturation), got {self.torque_limit!r}")
+            raise ValueError(f"torque_limit must be > 0 (inf = no saturation), "
+                             f"got {self.torque_limit!r}")
         for name in ("encoder_resolution", "position_noise", "velocity_noise"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):

@@ -94,7 +94,8 @@ def stribeck_sample(state, torque, t0, period):
 
 
 def stribeck_closed_loop(samples, period=1e-3, controller=paper_pd_torque):
-    """States (x, ẋ) at every sample of the Table 2 system under ``controller``; shape (samples + 1, 2)."""
+    """States (x, ẋ) at every sample of the Table 2 system under ``controller``; an array of
+    shape (samples + 1, 2)."""
     state = (0.0, 0.0)
     states = [state]
     for k in range(samples):

@@ -28,6 +28,12 @@ def run_constant_torque(plant, torque, samples):
     return position, velocity, friction
 
 
+def longest_run(mask):
+    """Length of the longest run of consecutive True values."""
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], mask.astype(int), [0]))))
+    return int(np.max(edges[1::2] - edges[::2], initial=0))
+
+
 def table2_plant(**kwargs):
     return ServoPlant(ref.TABLE2_MASS, StribeckFriction.table2(), **kwargs)
 
@@ -69,7 +75,8 @@ def test_lugre_stays_accurate_with_ten_times_stiffer_bristles():
 # --- Set-valued Stribeck (Table 2) ------------------------------------------------------------
 
 # 0.55 sticks while −0.55 breaks away: the stiction bounds [−fs⁻, fs⁺] are asymmetric
-@pytest.mark.parametrize("torque", [0.0, 0.3, -0.3, 0.99 * FS_POS, -0.99 * FS_NEG, FS_POS, -FS_NEG, 0.55])
+@pytest.mark.parametrize("torque", [0.0, 0.3, -0.3, 0.99 * FS_POS, -0.99 * FS_NEG, FS_POS, -FS_NEG,
+                                    0.55])
 def test_stribeck_sticks_for_a_second_under_torque_within_the_stiction_bounds(torque):
     plant = table2_plant(position=0.25)
     position, velocity, friction = run_constant_torque(plant, torque, 1000)
@@ -103,9 +110,8 @@ def test_stribeck_sine_tracking_sticks_at_each_velocity_reversal(stribeck_pd_10s
     stuck = velocity == 0.0
     t = np.arange(velocity.size) * T
     for reversal in np.pi / 2 + np.pi * np.arange(3):  # ẋ_d = cos t changes sign
-        window = stuck & (np.abs(t - reversal) < 0.6)
-        longest = max((len(run) for run in np.split(window, np.flatnonzero(~window)) if run.size), default=0)
-        assert longest >= 50, f"no stick phase of ≥ 50 samples near t = {reversal:.2f} s"
+        longest = longest_run(stuck & (np.abs(t - reversal) < 0.6))
+        assert longest >= 200, f"no stick phase of ≥ 200 samples near t = {reversal:.2f} s"
     np.testing.assert_array_equal(friction[stuck][1:], torque[stuck][1:])  # reaction = held torque
     moving = ~stuck
     expected = StribeckFriction.table2().static_map(velocity[moving])
@@ -169,7 +175,8 @@ def test_defaults_measure_the_exact_state():
 
 def test_encoder_quantises_position_and_differentiates_it_backward():
     resolution = 2 * math.pi / 4096
-    plant = table2_plant(hardware=HardwareOptions(encoder_resolution=resolution, velocity_from_encoder=True))
+    encoder = HardwareOptions(encoder_resolution=resolution, velocity_from_encoder=True)
+    plant = table2_plant(hardware=encoder)
     assert plant.measure() == (0.0, 0.0)
     previous = 0.0
     for _ in range(500):
