@@ -1,0 +1,96 @@
+"""Plant speed and accuracy on the paper's PD run (x_d = sin t, kp = 5, kd = 1, 1 ms samples).
+
+For both systems: µs per sample of ``ServoPlant`` (closed loop, PD law included) at three
+integrator tolerances, and the baselines measured in the same run — the solve_ivp references of
+test/plant_reference.py (Radau for LuGre, DOP853 with events for Stribeck) and, for LuGre, one
+explicit Euler step per sample. Accuracy is the largest |x − x_ref| over all samples.
+
+    .venv/bin/python bench/bench_plant.py [--duration 20]
+"""
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
+import plant_reference as ref  # noqa: E402
+
+from svm_friction_ros.friction import LuGreFriction, StribeckFriction  # noqa: E402
+from svm_friction_ros.plant import DEFAULT_TOLERANCE, ServoPlant  # noqa: E402
+
+PERIOD = 1e-3
+
+
+def timed(run):
+    """(result, seconds) of one call."""
+    start = time.perf_counter()
+    result = run()
+    return result, time.perf_counter() - start
+
+
+def plant_positions(mass, friction, samples, tolerance):
+    plant = ServoPlant(mass, friction, PERIOD, tolerance=tolerance)
+    positions = [plant.position]
+    for _ in range(samples):
+        plant.step(ref.paper_pd_torque(plant.time, plant.position, plant.velocity))
+        positions.append(plant.position)
+    return np.array(positions)
+
+
+def euler_positions(samples):
+    """The naive emulator: one explicit Euler step of (1)-(4) per 1 ms sample."""
+    x = v = z = 0.0
+    positions = [x]
+    for k in range(samples):
+        torque = ref.paper_pd_torque(k * PERIOD, x, v)
+        friction, z_rate = ref.lugre_friction(v, z)
+        x, v, z = x + PERIOD * v, v + PERIOD * (torque - friction) / ref.TABLE1_MASS, z + PERIOD * z_rate
+        positions.append(x)
+    return np.array(positions)
+
+
+def best_of(repeats, run):
+    """The result of ``run`` and its fastest time over ``repeats`` calls (the machine is shared)."""
+    results = [timed(run) for _ in range(repeats)]
+    return results[0][0], min(seconds for _, seconds in results)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds (default 20)")
+    parser.add_argument("--repeats", type=int, default=3, help="timing repeats of the plant (best is kept)")
+    args = parser.parse_args()
+    samples = round(args.duration / PERIOD)
+    systems = [
+        ("LuGre, Table 1", ref.TABLE1_MASS, LuGreFriction.table1(),
+         lambda: ref.lugre_closed_loop(samples)[:, 0], "solve_ivp Radau per sample"),
+        ("Stribeck, Table 2", ref.TABLE2_MASS, StribeckFriction.table2(),
+         lambda: ref.stribeck_closed_loop(samples)[:, 0], "solve_ivp DOP853 + events per sample"),
+    ]
+    print(f"paper PD run, {args.duration:g} s = {samples} samples of 1 ms; "
+          f"reference rtol {ref.RTOL:g}, atol {ref.ATOL:g}\n")
+    print("| system | integrator | µs / sample | × faster than reference | max abs(x − x_ref) [rad] |")
+    print("|---|---|---:|---:|---:|")
+    for name, mass, friction, reference_run, reference_name in systems:
+        reference, reference_seconds = timed(reference_run)
+        reference_us = reference_seconds / samples * 1e6
+        rows = [(reference_name, reference_us, 0.0)]
+        for tolerance in (1e-8, DEFAULT_TOLERANCE, 1e-12):
+            positions, seconds = best_of(args.repeats, lambda: plant_positions(mass, friction, samples, tolerance))
+            label = f"ServoPlant DP5(4), tol {tolerance:g}" + (" (default)" if tolerance == DEFAULT_TOLERANCE else "")
+            rows.append((label, seconds / samples * 1e6, np.max(np.abs(positions - reference))))
+        if isinstance(friction, LuGreFriction):
+            positions, seconds = best_of(args.repeats, lambda: euler_positions(samples))
+            error = np.max(np.abs(positions - reference))
+            rows.append(("explicit Euler, 1 step / sample", seconds / samples * 1e6,
+                         error if math.isfinite(error) else math.inf))
+        for label, us, error in rows:
+            accuracy = "—" if label == reference_name else f"{error:.1e}"
+            print(f"| {name} | {label} | {us:.1f} | {reference_us / us:.0f} | {accuracy} |")
+
+
+if __name__ == "__main__":
+    main()
