@@ -142,6 +142,9 @@ class _AdaptiveIntegrator:
                 h = step * max(0.2, 0.9 * error ** -0.2) if math.isfinite(error) else 0.2 * step
                 continue
             if direction and direction * v7 <= 0.0:
+                if v == 0.0:  # leaving rest against the branch: only a too-long step does that
+                    h = 0.2 * step
+                    continue
                 fraction, x, z = self._locate_zero_velocity(
                     friction_rates, torque, x, v, z, a1, r1, step, v7)
                 self.step_size = step
