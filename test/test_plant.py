@@ -92,6 +92,17 @@ def test_stribeck_breaks_away_in_the_direction_of_the_torque(torque, direction):
     assert np.all(direction * np.diff(position) > 0.0)
 
 
+def test_stribeck_breakaway_with_a_stiff_viscous_term_settles_without_sign_errors():
+    """b = 10⁴ makes v' = −b/m·v a 4·10⁶ 1/s mode; the breakaway still leaves rest forwards and
+    settles on v* = Δu / (b − (fs − fc)/vs)."""
+    plant = ServoPlant(ref.TABLE2_MASS, friction_from_parameters("stribeck", {"b_pos": 1e4}))
+    excess = 1e-4
+    _, velocity, _ = run_constant_torque(plant, FS_POS + excess, 20)
+    assert np.all(velocity[1:] > 0.0)
+    settled = excess / (1e4 - (FS_POS - 0.3990) / 0.0688)
+    assert velocity[-1] == pytest.approx(settled, abs=1e-10)  # the integrator tolerance is absolute here
+
+
 @pytest.fixture(scope="module")
 def stribeck_pd_10s():
     samples = 10_000
