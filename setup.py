@@ -23,7 +23,14 @@ setup(
     entry_points={
         "console_scripts": [
             # ROS nodes (ros2 run svm_friction_ros <name>)
+            "plant_node = svm_friction_ros.nodes.plant_node:main",
+            "controller_node = svm_friction_ros.nodes.controller_node:main",
+            "recorder_node = svm_friction_ros.nodes.recorder_node:main",
+            "player_node = svm_friction_ros.nodes.player_node:main",
+            "trainer_node = svm_friction_ros.nodes.trainer_node:main",
             # project commands
+            "bag_repair = svm_friction_ros.bag.repair:main",
+            "svm_friction_demo = svm_friction_ros.launch:main",
             "reproduce_paper = svm_friction_ros.reproduce:main",
         ],
     },

@@ -1,0 +1,172 @@
+"""Offline trainer: a recorded bag in, an SVR model file and a training report out, then exit.
+
+    ros2 run svm_friction_ros trainer_node --ros-args -p bag:=runs/pd -p model_path:=friction.json
+
+Every parameter can also be given as a plain argument (``trainer_node runs/pd --model-path m.json``),
+which is how the project's commands call it. The fit itself is ROS-free (`training.train`).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.node import Node
+
+from svm_friction_ros.bag.joint_states import read_joint_states
+from svm_friction_ros.bag.reader import BagError, BagReader
+from svm_friction_ros.identification import (pairs_from_dynamics, pairs_from_friction,
+                                             pairs_from_staircase)
+from svm_friction_ros.training import train
+
+SOURCES = ("friction", "dynamics", "staircase")
+
+# name: (default, help); the ROS parameter names, also the --dashed-names of the arguments
+PARAMETERS = {
+    "bag": ("", "bag folder (or .mcap file) to read"),
+    "model_path": ("", "model file to write (JSON, see README)"),
+    "report_path": ("", "training report to write (default: <model_path>.report.json)"),
+    "overwrite": (False, "replace an existing model or report"),
+    "source": ("friction", "where the pairs come from: " + " | ".join(SOURCES)),
+    "state_topic": ("/servo/state", "JointState topic: measured velocity, effort = applied torque"),
+    "friction_topic": ("/servo/friction", "JointState topic: velocity, effort = true friction"),
+    "reference_topic": ("/controller/reference", "JointState topic: velocity = reference velocity"),
+    "inertia": (0.0022, "m̂ for source=dynamics [kg m²]"),
+    "sample_period": (0.001, "sample period of the log [s], for source=dynamics"),
+    "C": (1e5, "SVR trade-off C of (9)"),
+    "epsilon": (1e-4, "SVR tube width ε of (9)"),
+    "bins": (0, "mean pair per velocity bin and direction (0 = off)"),
+    "decimate": (1, "keep every n-th pair (1 = all)"),
+}
+
+
+class TrainerError(Exception):
+    """A problem the user can fix; printed as one line, never a traceback."""
+
+
+class TrainerNode(Node):
+    """Declares the parameters (so `--ros-args -p` and params files work) and runs one training."""
+
+    def __init__(self, overrides: dict):
+        super().__init__("trainer_node")
+        for name, (default, text) in PARAMETERS.items():
+            self.declare_parameter(name, default)
+        self.settings = {name: self.get_parameter(name).value for name in PARAMETERS}
+        self.settings.update({k: v for k, v in overrides.items() if v is not None})
+
+    def run(self) -> None:
+        s = self.settings
+        bag, model_path = Path(s["bag"]), Path(s["model_path"])
+        if not s["bag"] or not s["model_path"]:
+            raise TrainerError("both bag and model_path are required")
+        if s["source"] not in SOURCES:
+            raise TrainerError(f"source must be one of {', '.join(SOURCES)}; got {s['source']!r}")
+        report_path = Path(s["report_path"] or f"{model_path}.report.json")
+        check_writable(model_path, s["overwrite"])
+        check_writable(report_path, s["overwrite"])
+
+        with BagReader(bag) as reader:
+            pairs = self.extract_pairs(reader)
+        self.get_logger().info(f"{len(pairs)} pairs from {bag} ({pairs.source}); fitting "
+                               f"{'all' if s['decimate'] == 1 and not s['bins'] else 'a reduced set'}")
+        with Progress(self.get_logger()):
+            model, report = train(pairs, C=s["C"], epsilon=s["epsilon"], bins=s["bins"],
+                                  decimate=s["decimate"])
+        model.save(model_path, overwrite=s["overwrite"])
+        report_path.write_text(report.to_json() + "\n")
+        self.get_logger().info(f"model written to {model_path}, report to {report_path}\n"
+                               + report.to_text())
+
+    def extract_pairs(self, reader: BagReader):
+        s = self.settings
+        if s["source"] == "friction":
+            friction = read_joint_states(reader, s["friction_topic"])
+            return pairs_from_friction(friction.velocity, friction.effort)
+        state = read_joint_states(reader, s["state_topic"])
+        if s["source"] == "dynamics":
+            return pairs_from_dynamics(state.velocity, state.effort, s["sample_period"], s["inertia"])
+        reference = read_joint_states(reader, s["reference_topic"])
+        # the two topics are aligned by their sample stamps
+        sample = {stamp: i for i, stamp in enumerate(reference.stamp)}
+        rows = [(i, sample[t]) for i, t in enumerate(state.stamp) if t in sample]
+        if not rows:
+            raise TrainerError(f"{reader.path}: no stamps shared by {s['state_topic']} and "
+                               f"{s['reference_topic']}")
+        si, ri = map(list, zip(*rows))
+        return pairs_from_staircase(state.stamp[si], state.velocity[si], state.effort[si],
+                                    reference.velocity[ri])
+
+
+def check_writable(path: Path, overwrite: bool) -> None:
+    """Refuse before any work: an existing file (unless overwrite) or a folder we cannot write."""
+    if path.exists() and not overwrite:
+        raise TrainerError(f"{path}: exists; pass overwrite:=true to replace it")
+    folder = path.parent if str(path.parent) else Path(".")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".{path.name}.writable"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        raise TrainerError(f"{folder}: cannot write there ({error.strerror})") from None
+
+
+class Progress:
+    """Logs the elapsed time every few seconds while a long fit runs (the QP is one call)."""
+
+    def __init__(self, logger, every: float = 2.0):
+        self.logger, self.every = logger, every
+        self.done = threading.Event()
+
+    def __enter__(self):
+        self.started = time.monotonic()
+        self.thread = threading.Thread(target=self._report, daemon=True)
+        self.thread.start()
+        return self
+
+    def _report(self):
+        while not self.done.wait(self.every):
+            self.logger.info(f"fitting… {time.monotonic() - self.started:.0f} s")
+
+    def __exit__(self, *exc):
+        self.done.set()
+        self.thread.join()
+
+
+def parse_arguments(argv: list[str]) -> dict:
+    parser = argparse.ArgumentParser(prog="trainer_node", description=__doc__.splitlines()[0])
+    parser.add_argument("bag", nargs="?", default=None, help=PARAMETERS["bag"][1])
+    for name, (default, text) in PARAMETERS.items():
+        if name == "bag":
+            continue
+        flag = "--" + name.replace("_", "-")
+        if isinstance(default, bool):
+            parser.add_argument(flag, dest=name, action="store_const", const=True, help=text)
+        else:
+            parser.add_argument(flag, dest=name, type=type(default), help=text)
+    return vars(parser.parse_args(argv))
+
+
+def main(args=None) -> int:
+    argv = sys.argv if args is None else args
+    overrides = parse_arguments(rclpy.utilities.remove_ros_args(argv)[1:])
+    rclpy.init(args=argv)
+    node = TrainerNode(overrides)
+    try:
+        node.run()
+        return 0
+    except (TrainerError, BagError, ValueError) as error:
+        node.get_logger().error(str(error))
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,105 @@
+"""The trainer node as a real process: a bag of a system-1 PD run in, a model that knows the
+friction out; bad input refused with one line naming the file or topic, nothing overwritten."""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+
+from svm_friction_ros.bag.writer import BagWriter
+from svm_friction_ros.control import PDSVMController
+from svm_friction_ros.friction import LuGreFriction
+from svm_friction_ros.plant import ServoPlant
+from svm_friction_ros.reference import SineReference
+from svm_friction_ros.simulation import simulate
+from svm_friction_ros.svr import SplineSVR
+
+TRAINER = str(Path(sys.executable).parent / "trainer_node")
+
+
+@pytest.fixture(scope="module")
+def pd_run_bag(tmp_path_factory):
+    """A bag as the recorder writes it, of 8 s of the paper's system-1 PD run."""
+    plant = ServoPlant(0.0022, LuGreFriction.table1())
+    run = simulate(plant, PDSVMController(5.0, 1.0, SineReference()), 8.0)
+    bag = tmp_path_factory.mktemp("bags") / "pd_run"
+    with BagWriter(bag) as writer:
+        state = writer.add_topic("/servo/state", "sensor_msgs/msg/JointState")
+        friction = writer.add_topic("/servo/friction", "sensor_msgs/msg/JointState")
+        for k in range(len(run)):
+            stamp_ns = k * 1_000_000
+            for channel, (v, effort) in ((state, (run.measured_velocity[k], run.applied_torque[k - 1] if k else 0.0)),
+                                         (friction, (run.velocity[k], run.friction[k]))):
+                msg = JointState(name=["servo"], position=[run.position[k]], velocity=[v], effort=[effort])
+                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+                writer.write(channel, stamp_ns, serialize_message(msg))
+    return bag, run
+
+
+def run_trainer(*args, ros_args=()):
+    cmd = [TRAINER, *map(str, args)] + (["--ros-args", *ros_args] if ros_args else [])
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+
+
+def test_trained_model_matches_the_lugre_static_friction(pd_run_bag, tmp_path):
+    bag, run = pd_run_bag
+    model_path = tmp_path / "friction.json"
+    done = run_trainer(bag, "--model-path", model_path)
+    assert done.returncode == 0, done.stdout + done.stderr
+    model = SplineSVR.load(model_path)
+    v = np.linspace(-0.9, 0.9, 181)
+    v = v[np.abs(v) > 0.1]
+    np.testing.assert_allclose(model.predict(v), LuGreFriction.table1().static_map(v), atol=5e-3)
+    report = (tmp_path / "friction.json.report.json").read_text()
+    assert '"samples_used": ' in report and '"solve_time_s"' in report
+
+
+def test_ros_parameters_select_the_bag_and_the_dynamics_source(pd_run_bag, tmp_path):
+    bag, _ = pd_run_bag
+    model_path = tmp_path / "from_dynamics.json"
+    done = run_trainer(ros_args=["-p", f"bag:={bag}", "-p", f"model_path:={model_path}",
+                                 "-p", "source:=dynamics", "-p", "inertia:=0.0022"])
+    assert done.returncode == 0, done.stdout + done.stderr
+    v = np.array([-0.8, -0.4, 0.4, 0.8])
+    np.testing.assert_allclose(SplineSVR.load(model_path).predict(v),
+                               LuGreFriction.table1().static_map(v), atol=2e-2)
+
+
+def test_binning_is_reported_with_its_effect_on_the_fit(pd_run_bag, tmp_path):
+    bag, _ = pd_run_bag
+    done = run_trainer(bag, "--model-path", tmp_path / "binned.json", "--bins", "50")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "50 velocity bins" in done.stdout + done.stderr
+    assert "fit error (all pairs)" in done.stdout + done.stderr
+
+
+def test_an_existing_model_is_never_overwritten_unless_asked(pd_run_bag, tmp_path):
+    bag, _ = pd_run_bag
+    model_path = tmp_path / "kept.json"
+    model_path.write_text("precious")
+    done = run_trainer(bag, "--model-path", model_path)
+    assert done.returncode == 1
+    assert f"{model_path}: exists" in done.stderr
+    assert "Traceback" not in done.stderr
+    assert model_path.read_text() == "precious"
+
+
+@pytest.mark.parametrize("damage", ["missing", "truncated", "topic"])
+def test_bad_bags_are_refused_naming_the_file_or_topic(pd_run_bag, tmp_path, damage):
+    bag, _ = pd_run_bag
+    if damage == "missing":
+        target, args, expected = tmp_path / "nowhere", (), "nowhere"
+    elif damage == "truncated":
+        target = tmp_path / "cut.mcap"
+        data = next(bag.glob("*.mcap")).read_bytes()
+        target.write_bytes(data[: len(data) // 2])
+        args, expected = (), "cut.mcap"
+    else:
+        target, args, expected = bag, ("--friction-topic", "/no/such/topic"), "/no/such/topic"
+    done = run_trainer(target, "--model-path", tmp_path / "m.json", *args)
+    assert done.returncode == 1
+    assert expected in done.stderr and "Traceback" not in done.stderr
+    assert not (tmp_path / "m.json").exists()
