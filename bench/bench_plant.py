@@ -24,10 +24,10 @@ from svm_friction_ros.plant import DEFAULT_TOLERANCE, ServoPlant  # noqa: E402
 PERIOD = 1e-3
 
 
-def timed(run):
+def timed(run, *args):
     """(result, seconds) of one call."""
     start = time.perf_counter()
-    result = run()
+    result = run(*args)
     return result, time.perf_counter() - start
 
 
@@ -52,9 +52,10 @@ def euler_positions(samples):
     return np.array(positions)
 
 
-def best_of(repeats, run):
-    """The result of ``run`` and its fastest time over ``repeats`` calls (the machine is shared)."""
-    results = [timed(run) for _ in range(repeats)]
+def best_of(repeats, run, *args):
+    """The result of ``run(*args)`` and its fastest time over ``repeats`` calls (the machine is
+    shared)."""
+    results = [timed(run, *args) for _ in range(repeats)]
     return results[0][0], min(seconds for _, seconds in results)
 
 
@@ -79,11 +80,12 @@ def main():
         reference_us = reference_seconds / samples * 1e6
         rows = [(reference_name, reference_us, 0.0)]
         for tolerance in (1e-8, DEFAULT_TOLERANCE, 1e-12):
-            positions, seconds = best_of(args.repeats, lambda: plant_positions(mass, friction, samples, tolerance))
-            label = f"ServoPlant DP5(4), tol {tolerance:g}" + (" (default)" if tolerance == DEFAULT_TOLERANCE else "")
+            positions, seconds = best_of(args.repeats, plant_positions, mass, friction, samples, tolerance)
+            label = f"ServoPlant DP5(4), tol {tolerance:g}"
+            label += " (default)" if tolerance == DEFAULT_TOLERANCE else ""
             rows.append((label, seconds / samples * 1e6, np.max(np.abs(positions - reference))))
         if isinstance(friction, LuGreFriction):
-            positions, seconds = best_of(args.repeats, lambda: euler_positions(samples))
+            positions, seconds = best_of(args.repeats, euler_positions, samples)
             error = np.max(np.abs(positions - reference))
             rows.append(("explicit Euler, 1 step / sample", seconds / samples * 1e6,
                          error if math.isfinite(error) else math.inf))

@@ -106,8 +106,8 @@ class LuGreFriction:
     def force_and_bristle_rate(self, velocity: float, deflection: float) -> tuple[float, float]:
         """(f, ż) of (2)-(3) at velocity ẋ and bristle deflection z (scalar fast path)."""
         side = 0 if velocity > 0.0 else 1
-        alpha2 = self.alpha2[side]
-        h = self.alpha0[side] + self.alpha1[side] * math.exp(-(velocity / alpha2) ** 2)
+        ratio = velocity / self.alpha2[side]
+        h = self.alpha0[side] + self.alpha1[side] * math.exp(-ratio * ratio)
         bristle_rate = velocity - self.sigma0 * abs(velocity) * deflection / h
         force = self.sigma0 * deflection + self.sigma1 * bristle_rate + self.sigma2[side] * velocity
         return force, bristle_rate

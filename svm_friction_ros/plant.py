@@ -36,6 +36,11 @@ DEFAULT_TOLERANCE = 1e-10
 _MAX_STEPS_PER_SAMPLE = 100_000
 
 
+def _is_real(value) -> bool:
+    """A plain int or float (numpy floats included), not a bool."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 @dataclass(frozen=True)
 class HardwareOptions:
     """What the emulated amplifier and sensors do; the defaults are an ideal loop.
@@ -57,16 +62,16 @@ class HardwareOptions:
     seed: int = 0
 
     def __post_init__(self):
-        if not (isinstance(self.torque_limit, (int, float)) and self.torque_limit > 0.0):
+        if not (_is_real(self.torque_limit) and self.torque_limit > 0.0):
             raise ValueError(f"torque_limit must be > 0 (inf = no saturation), "
                              f"got {self.torque_limit!r}")
         for name in ("encoder_resolution", "position_noise", "velocity_noise"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
+            if not (_is_real(value) and math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and ≥ 0, got {value!r}")
         if not isinstance(self.velocity_from_encoder, bool):
             raise ValueError(f"velocity_from_encoder must be a bool, got {self.velocity_from_encoder!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+        if not (_is_real(self.seed) and isinstance(self.seed, int) and self.seed >= 0):
             raise ValueError(f"seed must be an integer ≥ 0, got {self.seed!r}")
 
 
@@ -234,10 +239,10 @@ class ServoPlant:
                  hardware: HardwareOptions = HardwareOptions(), position: float = 0.0,
                  velocity: float = 0.0, tolerance: float = DEFAULT_TOLERANCE):
         for name, value in (("mass", mass), ("sample_period", sample_period), ("tolerance", tolerance)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+            if not (_is_real(value) and math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
         for name, value in (("position", position), ("velocity", velocity)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+            if not (_is_real(value) and math.isfinite(value)):
                 raise ValueError(f"initial {name} must be finite, got {value!r}")
         if not isinstance(hardware, HardwareOptions):
             raise ValueError(f"hardware must be a HardwareOptions, got {hardware!r}")

@@ -101,7 +101,8 @@ def test_stribeck_slip_branches_continue_smoothly_through_zero():
         on_branch = [friction.slip_force(v, direction) for v in VELOCITIES[side]]
         np.testing.assert_allclose(on_branch, friction.static_map(VELOCITIES[side]), rtol=1e-14)
         at_zero = friction.slip_force(0.0, direction)
-        slope_below, slope_above = ((friction.slip_force(dv, direction) - at_zero) / dv for dv in (-1e-7, 1e-7))
+        slope_below, slope_above = ((friction.slip_force(dv, direction) - at_zero) / dv
+                                    for dv in (-1e-7, 1e-7))
         assert slope_below == pytest.approx(slope_above, rel=1e-4)  # no kink where the root finder works
     assert math.isfinite(friction.slip_force(-100.0, 1.0))  # overshooting trial stages stay finite
 

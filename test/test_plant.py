@@ -222,7 +222,7 @@ def test_measurement_noise_is_seeded_reproducible_and_leaves_the_true_state_alon
 @pytest.mark.parametrize("options", [dict(torque_limit=0.0), dict(torque_limit=math.nan),
                                      dict(encoder_resolution=-1e-3), dict(position_noise=math.inf),
                                      dict(velocity_noise=-1.0), dict(seed=-1), dict(seed=1.5),
-                                     dict(velocity_from_encoder="yes")])
+                                     dict(velocity_from_encoder="yes"), dict(torque_limit=True)])
 def test_hardware_options_are_validated(options):
     with pytest.raises(ValueError, match=next(iter(options))):
         HardwareOptions(**options)
