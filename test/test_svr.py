@@ -1,0 +1,386 @@
+"""Spline-kernel ε-SVR: kernel (12), the sparse primal against an independent dense dual (11),
+prediction paths (fast scalar, vectorised, the paper's (14)), model file.
+
+References are written here, not imported from the code under test: the kernel in Gunn's
+integral form and by quadrature, the static friction map of Table 1, the dense dual (11) in its
+literal (α, α*) variables solved by a different solver (Clarabel interior point) than the dense
+code path of the module (OSQP on (β, α))."""
+import json
+import math
+import pickle
+import time
+
+import clarabel
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.integrate import quad
+
+from svm_friction_ros.svr import (FORMAT_NAME, FORMAT_VERSION, ModelFileError, SplineSVR,
+                                  spline_kernel)
+
+C, EPS = 1e5, 1e-4
+
+# Table 1, columns ẋ > 0 and ẋ < 0:  f_ss(v) = sign(v)·(α0 + α1·exp(−(v/α2)²)) + σ2·v
+TABLE1 = {"sigma2": (0.0176, 0.0189), "alpha0": (0.28, 0.29), "alpha1": (0.06, 0.04),
+          "alpha2": (0.001, 0.01)}
+
+
+def lugre_static(v):
+    v = np.asarray(v, float)
+    col = np.where(v > 0, 0, 1)
+    p = {k: np.asarray(val)[col] for k, val in TABLE1.items()}
+    return np.sign(v) * (p["alpha0"] + p["alpha1"] * np.exp(-(v / p["alpha2"]) ** 2)) \
+        + p["sigma2"] * v
+
+
+def gunn_kernel(a, b):
+    """1 + xy + ∫₀^min (x−t)(y−t) dt = 1 + xy + xy·m − (x+y)·m²/2 + m³/3 (inputs ≥ 0)."""
+    x, y = np.asarray(a, float)[:, None], np.asarray(b, float)[None, :]
+    m = np.minimum(x, y)
+    return 1 + x * y + x * y * m - (x + y) * m ** 2 / 2 + m ** 3 / 3
+
+
+def dense_dual_reference(z, y, C=C, eps=EPS):
+    """(11) verbatim in (α, α*), Clarabel.  Returns (primal objective = −dual optimum, β)."""
+    n = len(z)
+    K = gunn_kernel(z, z)
+    P = sp.csc_matrix(np.block([[K, -K], [-K, K]]))          # variables (α, α*), β = α* − α
+    q = np.concatenate([eps + y, eps - y])
+    A = sp.vstack([sp.csc_matrix(np.concatenate([-np.ones(n), np.ones(n)])[None, :]),
+                   -sp.eye(2 * n), sp.eye(2 * n)]).tocsc()
+    b = np.concatenate([[0.0], np.zeros(2 * n), np.full(2 * n, C)])
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-10
+    sol = clarabel.DefaultSolver(sp.triu(P).tocsc(), q, A, b,
+                                 [clarabel.ZeroConeT(1), clarabel.NonnegativeConeT(4 * n)],
+                                 st).solve()
+    assert str(sol.status) in ("Solved", "AlmostSolved")
+    x = np.asarray(sol.x)
+    return -float(sol.obj_val), x[n:] - x[:n]
+
+
+def certificate(model, v, y, C=C, eps=EPS):
+    """Optimality certificate computed here: the primal (9) value of the model's function (norm
+    from its piecewise-cubic second derivative, exact integral) and the dual (11) value of its β
+    with the kernel written here.  Weak duality: primal ≥ optimum ≥ −dual for feasible β."""
+    z, F, D = model.knots_, model.knot_values_, model.knot_slopes_
+    d = np.diff(z)
+    S = np.diff(F) / d
+    c2 = (3 * S - 2 * D[:-1] - D[1:]) / d
+    c3 = (D[:-1] + D[1:] - 2 * S) / d ** 2
+    curvature = np.sum(4 * c2 ** 2 * d + 12 * c2 * c3 * d ** 2 + 12 * c3 ** 2 * d ** 3)
+    assert z[0] == 0.0
+    loss = np.sum(np.maximum(np.abs(model.predict(v) - y) - eps, 0))
+    primal = 0.5 * (D[0] ** 2 + curvature) + C * loss
+    zs = model.support_vectors_ + model.offset_
+    beta = model.dual_coef_
+    ys = y[model.support_]
+    dual = 0.5 * beta @ gunn_kernel(zs, zs) @ beta - beta @ ys + eps * np.sum(np.abs(beta))
+    assert np.all(np.abs(beta) <= C * (1 + 1e-9)) and abs(beta.sum()) < 1e-6
+    return primal, -dual
+
+
+@pytest.fixture(scope="module")
+def data300():
+    v = np.linspace(-1.2, 1.2, 300)
+    return v, lugre_static(v)
+
+
+@pytest.fixture(scope="module")
+def sparse300(data300):
+    return SplineSVR(C=C, epsilon=EPS).fit(*data300)
+
+
+@pytest.fixture(scope="module")
+def reference300(data300):
+    v, y = data300
+    return dense_dual_reference(v - v.min(), y)
+
+
+# ---------------------------------------------------------------------------------- kernel
+
+def test_kernel_is_formula_12_and_matches_quadrature():
+    rng = np.random.default_rng(3)
+    a, b = rng.uniform(0, 2.5, 7), rng.uniform(0, 2.5, 5)
+    K = spline_kernel(a, b)
+    m = np.minimum(a[:, None], b[None, :])
+    ab = a[:, None] * b[None, :]
+    np.testing.assert_allclose(K, 1 + ab + 0.5 * ab * m - m ** 3 / 6, rtol=1e-15, atol=1e-15)
+    for i, x in enumerate(a):
+        for j, y in enumerate(b):
+            integral, _ = quad(lambda t: max(x - t, 0) * max(y - t, 0), 0, max(x, y) + 1,
+                               points=[min(x, y)], epsabs=1e-13, epsrel=1e-13)
+            assert K[i, j] == pytest.approx(1 + x * y + integral, rel=1e-12)
+
+
+def test_kernel_psd_on_shifted_inputs_not_on_raw_velocities():
+    v = np.linspace(-1.2, 1.2, 200)
+    shifted = np.linalg.eigvalsh(spline_kernel(v + 1.2))
+    assert shifted.min() > -1e-12 * shifted.max()
+    raw = np.linalg.eigvalsh(spline_kernel(v, negative="literal"))
+    assert raw.min() == pytest.approx(-0.36, abs=0.03)       # indefinite: (11) not convex
+    # the default continues (12) below 0 by its integral form, which stays PSD
+    ext = np.linalg.eigvalsh(spline_kernel(v))
+    assert ext.min() > -1e-12 * ext.max()
+    np.testing.assert_allclose(spline_kernel([-0.5], [0.7, -0.2]), [[1 - 0.35, 1 + 0.1]])
+    with pytest.raises(ValueError):
+        spline_kernel(v, negative="raise")
+
+
+# ---------------------------------------------------------------------------------- solving
+
+def test_sparse_optimum_equals_independent_dense_dual(sparse300, reference300, data300):
+    ref_obj, _ = reference300
+    assert sparse300.objective_ == pytest.approx(ref_obj, rel=1e-6)
+    # strong duality inside the model: the (11) value of the recovered β
+    assert -sparse300.dual_objective_ == pytest.approx(ref_obj, rel=1e-6)
+    assert sparse300.status_ == "Solved"
+    primal, dual = certificate(sparse300, *data300)
+    assert primal == pytest.approx(sparse300.objective_, rel=1e-9)
+    assert primal - dual < 1e-6 * primal
+
+
+def test_sparse_optimum_equals_independent_dense_dual_on_random_samples():
+    v = np.random.default_rng(11).uniform(-1.2, 1.2, 300)
+    y = lugre_static(v)
+    ref_obj, _ = dense_dual_reference(v - v.min(), y)
+    assert SplineSVR().fit(v, y).objective_ == pytest.approx(ref_obj, rel=1e-6)
+
+
+def test_module_dense_dual_and_sparse_osqp_agree_with_reference(data300, reference300):
+    ref_obj, _ = reference300
+    dense = SplineSVR(solver="dense").fit(*data300)          # OSQP, the design card's solver
+    assert dense.solver_ == "dense/osqp"
+    assert dense.objective_ == pytest.approx(ref_obj, rel=1e-6)
+    sparse_osqp = SplineSVR(backend="osqp").fit(*data300)    # the other back end, kept and tested
+    assert sparse_osqp.solver_ == "sparse/osqp"
+    assert sparse_osqp.objective_ == pytest.approx(ref_obj, rel=1e-6)
+
+
+def test_fit_within_tube_away_from_the_jump(data300, sparse300):
+    v, y = data300
+    away = np.abs(v) > 0.05
+    assert np.max(np.abs(sparse300.predict(v[away]) - y[away])) <= EPS + 1e-6
+
+
+def test_fit_agrees_with_reference_solution(data300, sparse300, reference300):
+    """The optimal function is unique (strictly convex norm), but with C = 1e5 the objective is
+    extremely flat along some directions: a slope change of 4e-5 at the far end moves it by
+    ~1e-11 relative.  So two correct solvers agree on the function only to ~1e-4."""
+    v, y = data300
+    _, beta = reference300
+    z = v - v.min()
+    h = gunn_kernel(z, z) @ beta
+    ref_fit = h + np.median(y - h - np.sign(beta) * EPS * (np.abs(beta) < C * (1 - 1e-6)))
+    assert np.max(np.abs(sparse300.predict(v) - ref_fit)) < 2e-4
+    assert np.median(np.abs(sparse300.predict(v) - ref_fit)) < 5e-5
+
+
+def test_intercept_is_13_on_free_support_vectors(data300, sparse300):
+    v, y = data300
+    m = sparse300
+    h = m.decision_function_paper(v) - m.intercept_
+    beta = np.zeros(len(v))
+    beta[m.support_] = m.dual_coef_
+    free = (np.abs(beta) > 1e-6 * C) & (np.abs(beta) < C * (1 - 1e-6))
+    b = np.where(beta[free] < 0, y[free] + EPS, y[free] - EPS) - h[free]   # α > 0 ⇒ β < 0
+    assert free.sum() > 5
+    assert m.intercept_ == pytest.approx(np.mean(b), abs=1e-7)
+    assert np.ptp(b) < 1e-5
+    assert m.intercept_ == pytest.approx(m.primal_intercept_, abs=1e-6)
+
+
+def test_three_prediction_paths_agree(data300, sparse300):
+    v, _ = data300
+    m = sparse300
+    grid = np.concatenate([np.linspace(-1.5, 1.5, 1001), v, [v.min(), v.max()]])
+    fast = np.array([m.predict_one(x) for x in grid])
+    assert all(type(m.predict_one(x)) is float for x in grid[:5])
+    np.testing.assert_allclose(m.predict(grid), fast, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(m.decision_function_paper(grid), fast, rtol=0, atol=1e-6)
+    # (14) with the kernel written here, over the stored support vectors
+    z_sv = m.support_vectors_ + m.offset_
+    paper = gunn_kernel(np.maximum(grid + m.offset_, 0), z_sv) @ m.dual_coef_ + m.intercept_
+    inside = (grid >= v.min()) & (grid <= v.max())
+    np.testing.assert_allclose(paper[inside], fast[inside], rtol=0, atol=1e-6)
+    # linear beyond the outer knots
+    right = np.linspace(1.3, 2.0, 5)
+    assert np.allclose(np.diff(m.predict(right), 2), 0, atol=1e-12)
+
+
+def test_spline_is_c2_cubic_between_knots(sparse300):
+    m = sparse300
+    z = m.knots_[10:14]
+    # second derivative continuous at an inner knot (natural cubic spline of the RKHS)
+    h = 1e-7
+    v = z[1] - m.offset_
+    d2l = (m.predict_one(v - 2 * h) - 2 * m.predict_one(v - h) + m.predict_one(v)) / h ** 2
+    d2r = (m.predict_one(v) - 2 * m.predict_one(v + h) + m.predict_one(v + 2 * h)) / h ** 2
+    assert d2l == pytest.approx(d2r, abs=2e-2 * max(1.0, abs(d2l)))
+
+
+def test_default_and_given_offset(data300, reference300):
+    v, y = data300
+    m = SplineSVR().fit(v, y)
+    assert m.offset_ == -v.min() and m.knots_[0] == 0.0
+    given = SplineSVR(offset=2.0).fit(v, y)
+    assert given.offset_ == 2.0 and given.knots_[0] == 0.0 and given.knots_[1] > 0
+    ref_obj, _ = dense_dual_reference(v + 2.0, y)
+    assert given.objective_ == pytest.approx(ref_obj, rel=1e-6)
+    fast = np.array([given.predict_one(x) for x in v])
+    np.testing.assert_allclose(given.decision_function_paper(v), fast, atol=1e-6)
+    with pytest.raises(ValueError, match="offset"):
+        SplineSVR(offset=1.0).fit(v, y)
+
+
+def test_coincident_velocities_share_a_knot():
+    rng = np.random.default_rng(7)
+    base = np.round(rng.uniform(-1.2, 1.2, 60), 2)                # many exact repeats
+    v = np.concatenate([base, base])
+    y = lugre_static(v) + 1e-3 * rng.standard_normal(len(v))     # different y at one velocity
+    m = SplineSVR().fit(v, y)
+    assert len(m.knots_) == len(np.unique(v))
+    # a dense dual with exactly repeated rows is singular and interior point solvers lose digits
+    # on it (Clarabel: 2e-4 relative here), so the reference is the duality certificate
+    primal, dual = certificate(m, v, y)
+    assert primal == pytest.approx(m.objective_, rel=1e-9)
+    assert primal - dual < 1e-6 * primal
+    assert SplineSVR(backend="osqp").fit(v, y).objective_ == pytest.approx(m.objective_, rel=1e-6)
+    # identical duplicates weigh like a doubled C
+    u = np.unique(base)
+    twice = SplineSVR(C=C).fit(np.concatenate([u, u]), np.concatenate([lugre_static(u)] * 2))
+    single = SplineSVR(C=2 * C).fit(u, lugre_static(u))
+    assert twice.objective_ == pytest.approx(single.objective_, rel=1e-6)
+    # the function only to solver accuracy along the objective's flat directions (see above)
+    np.testing.assert_allclose(twice.predict(u), single.predict(u), atol=5e-5)
+
+
+def test_bad_inputs_and_unfitted():
+    with pytest.raises(ValueError):
+        SplineSVR().fit([0.0, np.nan], [1.0, 2.0])
+    with pytest.raises(ValueError):
+        SplineSVR().fit([0.0, 1.0], [1.0])
+    with pytest.raises(ValueError):
+        SplineSVR(C=-1).fit([0.0, 1.0], [1.0, 2.0])
+    with pytest.raises(ValueError):
+        SplineSVR(solver="magic").fit([0.0, 1.0], [1.0, 2.0])
+    with pytest.raises(RuntimeError):
+        SplineSVR().predict([0.0])
+    m = SplineSVR().fit(np.linspace(-1, 1, 20).reshape(-1, 1), lugre_static(np.linspace(-1, 1, 20)))
+    assert m.predict(np.zeros((3, 1))).shape == (3,)
+
+
+def test_predict_one_is_fast_for_a_large_model():
+    """O(log n) scalar path: a 200,000-knot spline costs about what a 10-knot one does."""
+    def model(n):
+        z = np.linspace(0.0, 2.4, n)
+        doc = _synthetic_doc(z)
+        return SplineSVR._from_dict(doc, ModelFileError)
+
+    times = {}
+    for n in (10, 200_000):
+        m = model(n)
+        xs = np.random.default_rng(0).uniform(-1.3, 1.3, 20_000).tolist()
+        f = m.predict_one
+        lap = []
+        for x in xs:
+            t0 = time.perf_counter_ns()
+            f(x)
+            lap.append(time.perf_counter_ns() - t0)
+        times[n] = np.percentile(lap, 50) / 1e3
+    assert times[200_000] < 20.0                     # µs, generous for a loaded 2-core machine
+    assert times[200_000] < 4 * times[10] + 1.0
+
+
+# ---------------------------------------------------------------------------------- model file
+
+def _synthetic_doc(z):
+    return {"format": FORMAT_NAME, "version": FORMAT_VERSION,
+            "hyperparameters": {"C": C, "epsilon": EPS, "offset": None, "solver": "sparse",
+                                "backend": None, "tol": 1e-9},
+            "offset": 1.2, "intercept": 0.0, "linear_coef": 1.0,
+            "spline": {"knots": np.asarray(z).tolist(), "values": np.sin(z).tolist(),
+                       "slopes": np.cos(z).tolist()},
+            "support_vectors": [0.0], "dual_coef": [0.0], "training": {}}
+
+
+def test_model_round_trip_is_exact(tmp_path, sparse300, data300):
+    path = sparse300.save(tmp_path / "model.json")
+    loaded = SplineSVR.load(path)
+    for name in ("knots_", "knot_values_", "knot_slopes_", "support_vectors_", "dual_coef_"):
+        np.testing.assert_array_equal(getattr(loaded, name), getattr(sparse300, name))
+    for name in ("offset_", "intercept_", "linear_coef_", "objective_", "C", "epsilon"):
+        assert getattr(loaded, name) == getattr(sparse300, name)
+    grid = np.linspace(-1.5, 1.5, 301)
+    assert [loaded.predict_one(x) for x in grid] == [sparse300.predict_one(x) for x in grid]
+    np.testing.assert_array_equal(loaded.predict(grid), sparse300.predict(grid))
+    assert loaded.to_dict()["spline"] == sparse300.to_dict()["spline"]
+    # plain JSON text, no code
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    assert doc["format"] == FORMAT_NAME and doc["version"] == FORMAT_VERSION
+
+
+def test_save_refuses_to_overwrite(tmp_path, sparse300):
+    path = tmp_path / "model.json"
+    path.write_text("precious")
+    with pytest.raises(FileExistsError, match="model.json"):
+        sparse300.save(path)
+    assert path.read_text() == "precious"
+    sparse300.save(path, overwrite=True)
+    assert SplineSVR.load(path).intercept_ == sparse300.intercept_
+    assert [p.name for p in tmp_path.iterdir()] == ["model.json"]      # no temp file left
+
+
+def _mutations(good_text):
+    doc = json.loads(good_text)
+
+    def edit(fn):
+        d = json.loads(good_text)
+        fn(d)
+        return json.dumps(d)
+
+    yield "missing", None, "no such file"
+    yield "empty", "", "empty"
+    yield "truncated", good_text[: len(good_text) // 2], "truncated"
+    yield "binary", b"\x89PNG\r\n\x1a\n\x00\x00\xff\xfe", "UTF-8"
+    yield "garbage", "this is not json {", "corrupt"
+    yield "pickle", pickle.dumps({"format": FORMAT_NAME}), "UTF-8"
+    yield "list", "[1, 2, 3]", "not a model file"
+    yield "format", edit(lambda d: d.update(format="sklearn.svm")), "wrong format"
+    yield "version", edit(lambda d: d.update(version=FORMAT_VERSION + 1)), "unsupported version"
+    yield "version-type", edit(lambda d: d.update(version="1")), "version"
+    yield "no-spline", edit(lambda d: d.pop("spline")), "'spline'"
+    yield "no-intercept", edit(lambda d: d.pop("intercept")), "'intercept'"
+    yield "short-values", edit(lambda d: d["spline"]["values"].pop()), "differ in length"
+    yield "unsorted", edit(lambda d: d["spline"]["knots"].reverse()), "strictly increasing"
+    yield "string-in-array", edit(lambda d: d["spline"]["slopes"].__setitem__(0, "x")), "numbers"
+    yield "nan", good_text.replace(str(doc["intercept"]), "NaN", 1), "non-finite"
+    yield "inf", edit(lambda d: d.update(offset=1e999)), "finite"
+    yield "inf-array", good_text.replace(json.dumps(doc["spline"]["values"][3]), "1e999", 1), \
+        "non-finite"
+    yield "C", edit(lambda d: d["hyperparameters"].update(C=0)), "'hyperparameters.C'"
+    yield "sv-length", edit(lambda d: d["dual_coef"].append(1.0)), "differ in length"
+    yield "bad-solver", edit(lambda d: d["hyperparameters"].update(solver="x")), "solver"
+    yield "training", edit(lambda d: d["training"].update(n_iter="lots")), "training"
+
+
+def test_every_bad_file_is_refused_with_its_name(tmp_path, sparse300):
+    good = sparse300.save(tmp_path / "good.json").read_text(encoding="utf-8")
+    seen = set()
+    for case, content, needle in _mutations(good):
+        path = tmp_path / f"bad-{case}.json"
+        if content is not None:
+            (path.write_bytes if isinstance(content, bytes) else path.write_text)(content)
+        with pytest.raises(ModelFileError) as info:
+            SplineSVR.load(path)
+        message = str(info.value)
+        assert str(path) in message, case
+        assert needle.lower() in message.lower(), (case, message)
+        assert isinstance(info.value, ValueError)
+        seen.add(case)
+    assert len(seen) >= 20
+    # a directory is not a model file either
+    with pytest.raises(ModelFileError, match="cannot read"):
+        SplineSVR.load(tmp_path)
