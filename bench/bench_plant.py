@@ -8,7 +8,6 @@ explicit Euler step per sample. Accuracy is the largest |x − x_ref| over all s
     .venv/bin/python bench/bench_plant.py [--duration 20]
 """
 import argparse
-import math
 import sys
 import time
 from pathlib import Path
@@ -86,9 +85,8 @@ def main():
             rows.append((label, seconds / samples * 1e6, np.max(np.abs(positions - reference))))
         if isinstance(friction, LuGreFriction):
             positions, seconds = best_of(args.repeats, euler_positions, samples)
-            error = np.max(np.abs(positions - reference))
             rows.append(("explicit Euler, 1 step / sample", seconds / samples * 1e6,
-                         error if math.isfinite(error) else math.inf))
+                         np.max(np.abs(positions - reference))))
         for label, us, error in rows:
             accuracy = "—" if label == reference_name else f"{error:.1e}"
             print(f"| {name} | {label} | {us:.1f} | {reference_us / us:.0f} | {accuracy} |")
