@@ -6,15 +6,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from rclpy.serialization import serialize_message
-from sensor_msgs.msg import JointState
+from simulated_bags import paper_pd_run, write_run_bag
 
-from svm_friction_ros.bag.writer import BagWriter
-from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import LuGreFriction
-from svm_friction_ros.plant import ServoPlant
-from svm_friction_ros.reference import SineReference
-from svm_friction_ros.simulation import simulate
 from svm_friction_ros.svr import SplineSVR
 
 TRAINER = str(Path(sys.executable).parent / "trainer_node")
@@ -23,19 +17,9 @@ TRAINER = str(Path(sys.executable).parent / "trainer_node")
 @pytest.fixture(scope="module")
 def pd_run_bag(tmp_path_factory):
     """A bag as the recorder writes it, of 8 s of the paper's system-1 PD run."""
-    plant = ServoPlant(0.0022, LuGreFriction.table1())
-    run = simulate(plant, PDSVMController(5.0, 1.0, SineReference()), 8.0)
-    bag = tmp_path_factory.mktemp("bags") / "pd_run"
-    with BagWriter(bag) as writer:
-        state = writer.add_topic("/servo/state", "sensor_msgs/msg/JointState")
-        friction = writer.add_topic("/servo/friction", "sensor_msgs/msg/JointState")
-        for k in range(len(run)):
-            stamp_ns = k * 1_000_000
-            for channel, (v, effort) in ((state, (run.measured_velocity[k], run.applied_torque[k - 1] if k else 0.0)),
-                                         (friction, (run.velocity[k], run.friction[k]))):
-                msg = JointState(name=["servo"], position=[run.position[k]], velocity=[v], effort=[effort])
-                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-                writer.write(channel, stamp_ns, serialize_message(msg))
+    run = paper_pd_run(8.0)
+    bag = write_run_bag(tmp_path_factory.mktemp("bags") / "pd_run", run,
+                        topics=("/servo/state", "/servo/friction"))
     return bag, run
 
 

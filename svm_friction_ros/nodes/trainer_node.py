@@ -70,6 +70,9 @@ class TrainerNode(Node):
 
         with BagReader(bag) as reader:
             pairs = self.extract_pairs(reader)
+        if len(pairs) < 2:
+            raise TrainerError(f"{bag}: only {len(pairs)} usable velocity–friction pairs "
+                               f"(source {s['source']}); was the loop running while it was recorded?")
         self.get_logger().info(f"{len(pairs)} pairs from {bag} ({pairs.source}); fitting "
                                f"{'all' if s['decimate'] == 1 and not s['bins'] else 'a reduced set'}")
         with Progress(self.get_logger()):
