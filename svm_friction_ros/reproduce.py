@@ -1,0 +1,157 @@
+"""The paper's Section 4 offline: four closed-loop runs, their figures and their metrics table.
+
+1. system 1 (Table 1 LuGre, m = 0.0022) under PD alone                       → Figs. 1-2
+2. system 1 under PD + SVM, the SVM fitted (C = 1e5, ε = 1e-4) on the (velocity, true friction)
+   pairs logged in run 1                                                        → Figs. 3-6
+3. system 2 (Table 2 set-valued Stribeck, m = 0.0026) under PD alone            → Figs. 7-8
+4. system 2 under PD + SVM with the system 1 model unchanged (robustness claim)→ Figs. 9-12
+
+All runs track x_d = sin t from rest with kp = 5, kd = 1, 1 ms samples, ideal sensors.
+``python -m svm_friction_ros.reproduce --out out/reproduction``
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from .control import PDSVMController
+from .friction import LuGreFriction, StribeckFriction
+from .identification import pairs_from_friction, reduce_pairs
+from .metrics import (DEFAULT_WINDOW, RunMetrics, compute_metrics, metrics_markdown,
+                      write_metrics_csv, write_metrics_markdown)
+from .plant import ServoPlant
+from .plots import plot_error_comparison, plot_friction, plot_torque, plot_tracking
+from .reference import SineReference
+from .simulation import Trajectory, simulate
+from .stability import stability_report
+from .svr import SplineSVR
+
+PAPER_KP, PAPER_KD = 5.0, 1.0
+PAPER_C, PAPER_EPSILON = 1e5, 1e-4
+SAMPLE_PERIOD = 1e-3
+SYSTEMS = {
+    "system1": ("Table 1 LuGre", 0.0022, LuGreFriction.table1),
+    "system2": ("Table 2 Stribeck", 0.0026, StribeckFriction.table2),
+}
+# Acceptance of issue 2: RMS e of PD + SVM at most this fraction of PD's, per system.
+REQUIRED_RATIO = {"system1": 0.1, "system2": 0.5}
+
+
+@dataclass
+class Reproduction:
+    trajectories: dict[str, Trajectory]   # keyed "system1_pd", "system1_pd_svm", ...
+    metrics: list[RunMetrics]
+    model: SplineSVR
+    training_pairs: int
+    fit_seconds: float
+
+    def rms_ratio(self, system: str) -> float:
+        """RMS position error of PD + SVM over that of PD alone."""
+        rms = {m.run: m.rms_position_error for m in self.metrics}
+        return rms[f"{system}_pd_svm"] / rms[f"{system}_pd"]
+
+
+def run_experiment(system: str, estimator=None, duration: float = 20.0) -> Trajectory:
+    """One closed-loop run of the paper's set-up on ``system`` ("system1" | "system2")."""
+    description, mass, friction = SYSTEMS[system]
+    plant = ServoPlant(mass, friction(), sample_period=SAMPLE_PERIOD)
+    controller = PDSVMController(PAPER_KP, PAPER_KD, SineReference(), estimator)
+    law = "PD" if estimator is None else "PD + SVM"
+    return simulate(plant, controller, duration,
+                    metadata={"system": system, "friction": description, "mass": mass,
+                              "controller": law, "kp": PAPER_KP, "kd": PAPER_KD})
+
+
+def fit_friction_model(trajectory: Trajectory, decimate: int = 1) -> tuple[SplineSVR, int]:
+    """The SVR of (9)-(14) on the run's (true velocity, true friction) samples, as (8) prescribes."""
+    pairs = reduce_pairs(pairs_from_friction(trajectory.velocity, trajectory.friction),
+                         decimate=decimate)
+    model = SplineSVR(C=PAPER_C, epsilon=PAPER_EPSILON).fit(pairs.velocity, pairs.friction)
+    return model, len(pairs)
+
+
+def reproduce(duration: float = 20.0, decimate: int = 1,
+              window: tuple[float, float] = DEFAULT_WINDOW) -> Reproduction:
+    runs = {"system1_pd": run_experiment("system1", None, duration)}
+    started = time.perf_counter()
+    model, count = fit_friction_model(runs["system1_pd"], decimate)
+    fit_seconds = time.perf_counter() - started
+    runs["system1_pd_svm"] = run_experiment("system1", model, duration)
+    runs["system2_pd"] = run_experiment("system2", None, duration)
+    runs["system2_pd_svm"] = run_experiment("system2", model, duration)
+    metrics = [compute_metrics(trajectory, name, window) for name, trajectory in runs.items()]
+    return Reproduction(runs, metrics, model, count, fit_seconds)
+
+
+def write_figures(runs: dict[str, Trajectory], out: Path) -> list[Path]:
+    """Figs. 1-12 of the paper (same numbering), plus PD against PD + SVM error per system."""
+    s1, s1svm, s2, s2svm = (runs[k] for k in ("system1_pd", "system1_pd_svm", "system2_pd",
+                                              "system2_pd_svm"))
+    sys1, sys2 = "system 1 (LuGre)", "system 2 (Stribeck)"
+    written = [
+        plot_tracking(s1, "position", f"Fig. 1: position tracking, PD only, {sys1}", out / "fig01_system1_pd_position.png"),
+        plot_tracking(s1, "velocity", f"Fig. 2: velocity tracking, PD only, {sys1}", out / "fig02_system1_pd_velocity.png"),
+        plot_tracking(s1svm, "position", f"Fig. 3: position tracking, PD + SVM, {sys1}", out / "fig03_system1_svm_position.png"),
+        plot_tracking(s1svm, "velocity", f"Fig. 4: velocity tracking, PD + SVM, {sys1}", out / "fig04_system1_svm_velocity.png"),
+        plot_torque(s1svm, f"Fig. 5: input torque, PD + SVM, {sys1}", out / "fig05_system1_svm_torque.png"),
+        plot_friction(s1svm, f"Fig. 6: friction estimation of the SVM, {sys1}", out / "fig06_system1_svm_friction.png"),
+        plot_tracking(s2, "position", f"Fig. 7: position tracking, PD only, {sys2}", out / "fig07_system2_pd_position.png"),
+        plot_tracking(s2, "velocity", f"Fig. 8: velocity tracking, PD only, {sys2}", out / "fig08_system2_pd_velocity.png"),
+        plot_tracking(s2svm, "position", f"Fig. 9: position tracking, PD + SVM, {sys2}", out / "fig09_system2_svm_position.png"),
+        plot_tracking(s2svm, "velocity", f"Fig. 10: velocity tracking, PD + SVM, {sys2}", out / "fig10_system2_svm_velocity.png"),
+        plot_torque(s2svm, f"Fig. 11: input torque, PD + SVM, {sys2}", out / "fig11_system2_svm_torque.png"),
+        plot_friction(s2svm, f"Fig. 12: friction estimation of the SVM (system 1 model), {sys2}", out / "fig12_system2_svm_friction.png"),
+    ]
+    for system, pd, svm, label in (("system1", s1, s1svm, sys1), ("system2", s2, s2svm, sys2)):
+        written.append(plot_error_comparison([("PD", pd), ("PD + SVM", svm)], "position",
+                                             f"Position error, {label}",
+                                             out / f"{system}_position_error_comparison.png"))
+    return written
+
+
+def write_outputs(result: Reproduction, out: Path, window=DEFAULT_WINDOW) -> dict[str, Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"metrics_md": write_metrics_markdown(out / "metrics.md", result.metrics, window),
+             "metrics_csv": write_metrics_csv(out / "metrics.csv", result.metrics),
+             "model": out / "system1_svr_model.json"}
+    result.model.save(paths["model"], overwrite=True)
+    for name, trajectory in result.trajectories.items():
+        paths[name] = trajectory.save(out / f"{name}.npz")
+    for figure in write_figures(result.trajectories, out):
+        paths[figure.stem] = figure
+    return paths
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, default=Path("out/reproduction"),
+                        help="folder for figures, metrics, trajectories and the model")
+    parser.add_argument("--duration", type=float, default=20.0, help="seconds per run")
+    parser.add_argument("--decimate", type=int, default=1,
+                        help="train on every n-th logged pair (1 = all)")
+    args = parser.parse_args(argv)
+    window = (DEFAULT_WINDOW[0], min(DEFAULT_WINDOW[1], args.duration))
+    started = time.perf_counter()
+    result = reproduce(args.duration, args.decimate, window)
+    paths = write_outputs(result, args.out, window)
+    report = stability_report(SYSTEMS["system1"][1], PAPER_EPSILON, SineReference().max_acceleration,
+                              PAPER_KP, PAPER_KD)
+    print(metrics_markdown(result.metrics, window))
+    print(f"SVR: {result.training_pairs} pairs, {result.model.support_vectors_.shape[0]} support "
+          f"vectors, fitted in {result.fit_seconds:.2f} s")
+    print(f"(19)-(20) hold for kp={PAPER_KP}, kd={PAPER_KD}: {report.stable}; ultimate bound of "
+          f"‖(e, ė)‖ (corrected (29)): {report.ultimate_bound:.3g}")
+    passed = True
+    for system, required in REQUIRED_RATIO.items():
+        ratio = result.rms_ratio(system)
+        passed &= ratio <= required
+        print(f"{system}: RMS e (PD + SVM) / RMS e (PD) = {ratio:.4f} (required ≤ {required})")
+    print(f"wrote {len(paths)} files to {args.out} in {time.perf_counter() - started:.1f} s")
+    return 0 if passed else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
