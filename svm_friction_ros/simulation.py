@@ -59,7 +59,10 @@ class Trajectory:
     @classmethod
     def load(cls, path) -> "Trajectory":
         try:
-            with np.load(path, allow_pickle=False) as data:
+            data = np.load(path, allow_pickle=False)
+            if not isinstance(data, np.lib.npyio.NpzFile):
+                raise ValueError("a single .npy array, not an npz archive")
+            with data:
                 version = int(data["format_version"])
                 if version != TRAJECTORY_FORMAT_VERSION:
                     raise ValueError(f"format version {version}, expected {TRAJECTORY_FORMAT_VERSION}")

@@ -107,6 +107,10 @@ def test_load_refuses_bad_files_naming_them(tmp_path):
     garbage.write_bytes(b"not a zip file")
     with pytest.raises(ValueError, match="garbage.npz"):
         Trajectory.load(garbage)
+    single = tmp_path / "single.npy"
+    np.save(single, np.zeros(3))
+    with pytest.raises(ValueError, match="single.npy.*npz"):
+        Trajectory.load(single)
     partial = tmp_path / "partial.npz"
     np.savez(partial, format_version=np.array(1), t=np.zeros(3))
     with pytest.raises(ValueError, match="partial.npz"):
