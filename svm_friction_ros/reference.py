@@ -85,7 +85,7 @@ class VelocityStaircase:
         self.transition = _positive("transition", transition)
         self.start_position = _finite("start_position", start_position)
         plateau_velocities = [s * level for level in self.levels for s in (1.0, -1.0)]
-        # Segment table: (start time, start position, v0, v1, kind) for each blend and plateau.
+        # Segment table: (start time, start position, v0, v1, is_blend) per blend and plateau.
         self._segments: list[tuple[float, float, float, float, bool]] = []
         t, x, v = 0.0, self.start_position, 0.0
         self._plateaus: list[Plateau] = []

@@ -46,7 +46,6 @@ class Reproduction:
     metrics: list[RunMetrics]
     model: SplineSVR
     training_pairs: int
-    fit_seconds: float
 
     def rms_ratio(self, system: str) -> float:
         """RMS position error of PD + SVM over that of PD alone."""
@@ -76,14 +75,12 @@ def fit_friction_model(trajectory: Trajectory, decimate: int = 1) -> tuple[Splin
 def reproduce(duration: float = 20.0, decimate: int = 1,
               window: tuple[float, float] = DEFAULT_WINDOW) -> Reproduction:
     runs = {"system1_pd": run_experiment("system1", None, duration)}
-    started = time.perf_counter()
     model, count = fit_friction_model(runs["system1_pd"], decimate)
-    fit_seconds = time.perf_counter() - started
     runs["system1_pd_svm"] = run_experiment("system1", model, duration)
     runs["system2_pd"] = run_experiment("system2", None, duration)
     runs["system2_pd_svm"] = run_experiment("system2", model, duration)
     metrics = [compute_metrics(trajectory, name, window) for name, trajectory in runs.items()]
-    return Reproduction(runs, metrics, model, count, fit_seconds)
+    return Reproduction(runs, metrics, model, count)
 
 
 def write_figures(runs: dict[str, Trajectory], out: Path) -> list[Path]:
@@ -141,7 +138,7 @@ def main(argv=None) -> int:
                               PAPER_KP, PAPER_KD)
     print(metrics_markdown(result.metrics, window))
     print(f"SVR: {result.training_pairs} pairs, {result.model.support_vectors_.shape[0]} support "
-          f"vectors, fitted in {result.fit_seconds:.2f} s")
+          f"vectors, fitted in {result.model.fit_time_:.2f} s")
     print(f"(19)-(20) hold for kp={PAPER_KP}, kd={PAPER_KD}: {report.stable}; ultimate bound of "
           f"‖(e, ė)‖ (corrected (29)): {report.ultimate_bound:.3g}")
     passed = True
