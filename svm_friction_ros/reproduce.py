@@ -83,29 +83,35 @@ def reproduce(duration: float = 20.0, decimate: int = 1,
     return Reproduction(runs, metrics, model, count)
 
 
+# The paper's figures: number, run, what is plotted (tracking errors for system 2 are the lower
+# panels of the tracking plots).
+PAPER_FIGURES = [(1, "system1_pd", "position"), (2, "system1_pd", "velocity"),
+                 (3, "system1_pd_svm", "position"), (4, "system1_pd_svm", "velocity"),
+                 (5, "system1_pd_svm", "torque"), (6, "system1_pd_svm", "friction"),
+                 (7, "system2_pd", "position"), (8, "system2_pd", "velocity"),
+                 (9, "system2_pd_svm", "position"), (10, "system2_pd_svm", "velocity"),
+                 (11, "system2_pd_svm", "torque"), (12, "system2_pd_svm", "friction")]
+_SYSTEM_LABELS = {"system1": "system 1 (LuGre)", "system2": "system 2 (Stribeck)"}
+_LAWS = {"system1_pd": "PD only", "system1_pd_svm": "PD + SVM",
+         "system2_pd": "PD only", "system2_pd_svm": "PD + SVM with the system 1 model"}
+_WHAT = {"position": "position tracking", "velocity": "velocity tracking", "torque": "input torque",
+         "friction": "true and SVM-estimated friction"}
+
+
 def write_figures(runs: dict[str, Trajectory], out: Path) -> list[Path]:
     """Figs. 1-12 of the paper (same numbering), plus PD against PD + SVM error per system."""
-    s1, s1svm, s2, s2svm = (runs[k] for k in ("system1_pd", "system1_pd_svm", "system2_pd",
-                                              "system2_pd_svm"))
-    sys1, sys2 = "system 1 (LuGre)", "system 2 (Stribeck)"
-    written = [
-        plot_tracking(s1, "position", f"Fig. 1: position tracking, PD only, {sys1}", out / "fig01_system1_pd_position.png"),
-        plot_tracking(s1, "velocity", f"Fig. 2: velocity tracking, PD only, {sys1}", out / "fig02_system1_pd_velocity.png"),
-        plot_tracking(s1svm, "position", f"Fig. 3: position tracking, PD + SVM, {sys1}", out / "fig03_system1_svm_position.png"),
-        plot_tracking(s1svm, "velocity", f"Fig. 4: velocity tracking, PD + SVM, {sys1}", out / "fig04_system1_svm_velocity.png"),
-        plot_torque(s1svm, f"Fig. 5: input torque, PD + SVM, {sys1}", out / "fig05_system1_svm_torque.png"),
-        plot_friction(s1svm, f"Fig. 6: friction estimation of the SVM, {sys1}", out / "fig06_system1_svm_friction.png"),
-        plot_tracking(s2, "position", f"Fig. 7: position tracking, PD only, {sys2}", out / "fig07_system2_pd_position.png"),
-        plot_tracking(s2, "velocity", f"Fig. 8: velocity tracking, PD only, {sys2}", out / "fig08_system2_pd_velocity.png"),
-        plot_tracking(s2svm, "position", f"Fig. 9: position tracking, PD + SVM, {sys2}", out / "fig09_system2_svm_position.png"),
-        plot_tracking(s2svm, "velocity", f"Fig. 10: velocity tracking, PD + SVM, {sys2}", out / "fig10_system2_svm_velocity.png"),
-        plot_torque(s2svm, f"Fig. 11: input torque, PD + SVM, {sys2}", out / "fig11_system2_svm_torque.png"),
-        plot_friction(s2svm, f"Fig. 12: friction estimation of the SVM (system 1 model), {sys2}", out / "fig12_system2_svm_friction.png"),
-    ]
-    for system, pd, svm, label in (("system1", s1, s1svm, sys1), ("system2", s2, s2svm, sys2)):
-        written.append(plot_error_comparison([("PD", pd), ("PD + SVM", svm)], "position",
-                                             f"Position error, {label}",
-                                             out / f"{system}_position_error_comparison.png"))
+    written = []
+    for number, run, kind in PAPER_FIGURES:
+        title = f"Fig. {number}: {_WHAT[kind]}, {_LAWS[run]}, {_SYSTEM_LABELS[run[:7]]}"
+        path = out / f"fig{number:02d}_{run}_{kind}.png"
+        if kind in ("position", "velocity"):
+            written.append(plot_tracking(runs[run], kind, title, path))
+        else:
+            written.append((plot_torque if kind == "torque" else plot_friction)(runs[run], title, path))
+    for system, label in _SYSTEM_LABELS.items():
+        written.append(plot_error_comparison(
+            [("PD", runs[f"{system}_pd"]), ("PD + SVM", runs[f"{system}_pd_svm"])], "position",
+            f"Position error, {label}", out / f"{system}_position_error_comparison.png"))
     return written
 
 
