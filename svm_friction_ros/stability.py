@@ -16,7 +16,9 @@ V̇ ≤ −λ3·V + λ4 as printed. Integrating (comparison lemma),
     ‖η(t)‖ ≤ sqrt( V(t)/λ1 )  →  sqrt( λ2λ4 / (λ1λ3) )   as t → ∞.
 
 The paper's printed forms (decay rate λ3, ultimate bound sqrt(λ4/(λ1λ3))) are reported too, as
-``paper_*``, but only the corrected ones follow from (24) and (26). The bound is conservative
+``paper_*``, but only the corrected ones follow from (24) and (26), and the printed rate can be
+wrong: for m = 1, kp = 20, kd = 10 and ρ = 0, V decays like exp(−5.53 t), slower than the printed
+exp(−λ3 t) = exp(−9 t) (the tests show it). The bound is conservative
 (for the paper's gains it is several rad), and it rests on (15), |f̂ − f| ≤ ε, which no smooth f̂
 meets where the friction jumps at ẋ = 0; ``epsilon`` may be set to the largest |f̂ − f| seen on
 a run to get a bound that does hold there.

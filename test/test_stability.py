@@ -3,6 +3,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
 from svm_friction_ros.stability import stability_report
 
@@ -60,3 +61,17 @@ def test_bound_holds_on_the_error_ode_driven_by_worst_case_rho():
         if k % 1000 == 0:
             worst = max(worst, math.hypot(e, de) / r.error_bound((k + 1) * dt, 0.0, -1.0))
     assert worst <= 1.0
+
+
+def test_printed_decay_rate_of_27_fails_where_the_corrected_one_holds():
+    """With ρ = 0 (ε = 0, A_M = 0, so λ4 = 0) (17) is linear and solvable exactly. For m = 1,
+    kp = 20, kd = 10 the slow pole is −5 + √5, so V decays like exp(−5.53 t): slower than the
+    printed V(0)·exp(−λ3 t) with λ3 = 9, but within the corrected V(0)·exp(−(λ3/λ2) t)."""
+    r = stability_report(mass=1.0, epsilon=0.0, max_acceleration=0.0, kp=20.0, kd=10.0)
+    assert r.stable and r.lambda4 == 0.0 and r.paper_decay_rate == pytest.approx(9.0)
+    system = np.array([[0.0, 1.0], [-20.0, -10.0]])
+    v0 = r.lyapunov(1.0, 0.0)
+    times = np.linspace(0.0, 5.0, 501)
+    v = np.array([r.lyapunov(*(expm(system * t) @ [1.0, 0.0])) for t in times])
+    assert np.all(v <= v0 * np.exp(-r.decay_rate * times) * (1 + 1e-12))
+    assert np.any(v > v0 * np.exp(-r.paper_decay_rate * times))
