@@ -1,0 +1,88 @@
+"""The few places where bags meet rclpy: message classes, CDR decoding, QoS conversions.
+
+Imported only by the nodes and by `BagReader.decoded`, so the rest of `bag` needs no ROS.
+QoS adaptation follows rosbag2: the recorder requests what every publisher offers (reliable
+only if all offer reliable, transient-local only if all do), the player re-offers the recorded
+profile when all recorded publishers agreed, and the rosbag2 default otherwise.
+"""
+from __future__ import annotations
+
+import importlib
+from functools import lru_cache
+
+from rclpy.duration import Duration
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+                       ReliabilityPolicy)
+from rclpy.serialization import deserialize_message
+
+from .definitions import DefinitionNotFoundError, split_type_name
+from .metadata import INFINITE_DURATION_NS, duration_nanoseconds, qos_profile_record
+
+_POLICIES = {"history": HistoryPolicy, "reliability": ReliabilityPolicy,
+             "durability": DurabilityPolicy, "liveliness": LivelinessPolicy}
+
+
+@lru_cache(maxsize=None)
+def message_class(type_name: str):
+    """The Python class of "pkg/msg/Type"; LookupError when its package is not installed."""
+    package, name = split_type_name(type_name)
+    try:
+        return getattr(importlib.import_module(f"{package}.msg"), name)
+    except (ImportError, AttributeError, DefinitionNotFoundError):
+        raise LookupError(f"message type {type_name} is not installed") from None
+
+
+def deserialize(data: bytes, type_name: str):
+    """A ROS message object from raw CDR bytes (e.g. a JointState from a bag)."""
+    return deserialize_message(data, message_class(type_name))
+
+
+def _nanoseconds(duration: Duration) -> int:
+    return INFINITE_DURATION_NS if duration.nanoseconds >= INFINITE_DURATION_NS else duration.nanoseconds
+
+
+def qos_to_record(qos: QoSProfile) -> dict:
+    """An offered QoS profile (from graph discovery) as a rosbag2 version-9 record."""
+    return qos_profile_record(
+        history=qos.history.name.lower(), depth=qos.depth,
+        reliability=qos.reliability.name.lower(), durability=qos.durability.name.lower(),
+        deadline_ns=_nanoseconds(qos.deadline), lifespan_ns=_nanoseconds(qos.lifespan),
+        liveliness=qos.liveliness.name.lower(),
+        liveliness_lease_duration_ns=_nanoseconds(qos.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=qos.avoid_ros_namespace_conventions)
+
+
+def _policy(record: dict, policy: str):
+    """The rclpy enum member of a recorded policy name; unknown names fall back to the default."""
+    enum = _POLICIES[policy]
+    name = str(record[policy]).upper()
+    return enum[name] if name in enum.__members__ and name != "UNKNOWN" else enum.SYSTEM_DEFAULT
+
+
+def subscription_qos(offered: list[QoSProfile], depth: int) -> QoSProfile:
+    """What a recorder must request to match every publisher offering `offered`."""
+    reliable = bool(offered) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def publisher_qos(recorded: list[dict], depth: int) -> QoSProfile:
+    """What a player offers for a topic recorded with the `recorded` offered profiles."""
+    keys = ("reliability", "durability", "deadline", "liveliness", "liveliness_lease_duration")
+    if not recorded or any({k: p[k] for k in keys} != {k: recorded[0][k] for k in keys}
+                           for p in recorded):
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+    first = recorded[0]
+    profile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                         reliability=_policy(first, "reliability"),
+                         durability=_policy(first, "durability"),
+                         liveliness=_policy(first, "liveliness"))
+    for name in ("deadline", "lifespan", "liveliness_lease_duration"):
+        nanoseconds = duration_nanoseconds(first[name])
+        if nanoseconds < INFINITE_DURATION_NS:
+            setattr(profile, name, Duration(nanoseconds=nanoseconds))
+    return profile
