@@ -1,0 +1,240 @@
+"""Recorder node: every topic of the graph, as raw CDR, into a rosbag2 MCAP bag.
+
+Topics are found by periodic graph discovery (so ones that appear later are recorded too) and
+filtered by `include_regex` / `exclude_regex`. Each is subscribed with `raw=True` and the QoS
+its publishers offer (reliable / transient-local only when all offer it, as rosbag2 does) and
+a deep queue, so nothing the recorder could receive is dropped.
+
+Why the subscriptions sit on a second, never-spun node: through an executor each message
+costs one wake-up and callback (about 110 us of Python here); taking them straight from the
+DDS reader queues every `poll_period` costs about 25 us a message, which lets one Python
+process keep up with several 1 kHz topics. The receive time of each message comes from the
+middleware (`received_timestamp`), so polling does not blur the recorded timing.
+
+SIGINT and SIGTERM finish the bag (last chunk, summary, indexes, metadata.yaml). After a
+SIGKILL, `bag_repair <bag>` recovers everything up to the last complete chunk.
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.exceptions import ParameterException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from svm_friction_ros.bag import DEFAULT_CHUNK_SIZE, BagWriteError, BagWriter, TopicFilter
+from svm_friction_ros.bag.rclpy_bridge import message_class, qos_to_record, subscription_qos
+from svm_friction_ros.bag.writer import COMPRESSIONS
+
+
+class RecorderConfigError(ValueError):
+    """A parameter set the recorder cannot start with; the message says which and why."""
+
+
+@dataclass
+class _Recording:
+    subscription: object
+    channel_id: int
+
+
+def _default_bag_name() -> str:
+    return time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+
+
+class RecorderNode(Node):
+    """Discovers topics, takes their raw messages from DDS and writes them to one bag."""
+
+    def __init__(self):
+        super().__init__("recorder")
+        self._declare_parameters()
+        p = {name: self.get_parameter(name).value for name in (
+            "output", "overwrite", "include_regex", "exclude_regex", "include_hidden_topics",
+            "chunk_size", "compression", "queue_depth", "discovery_period", "poll_period",
+            "report_period")}
+        self._queue_depth = p["queue_depth"]
+        try:
+            self._filter = TopicFilter(p["include_regex"], p["exclude_regex"],
+                                       p["include_hidden_topics"])
+        except ValueError as error:
+            raise RecorderConfigError(str(error)) from None
+        try:
+            self._writer = BagWriter(Path(p["output"] or _default_bag_name()),
+                                     chunk_size=p["chunk_size"], compression=p["compression"],
+                                     overwrite=p["overwrite"])
+        except (BagWriteError, ValueError) as error:
+            raise RecorderConfigError(str(error)) from None
+        self._intake = rclpy.create_node(
+            f"{self.get_name()}_intake", namespace=self.get_namespace(), context=self.context,
+            use_global_arguments=False, enable_rosout=False, start_parameter_services=False)
+        self._recordings: dict[str, _Recording] = {}
+        self._warned: set[str] = set()
+        self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.create_timer(p["discovery_period"], self.discover_topics)
+        self.create_timer(p["poll_period"], self.take_messages)
+        if p["report_period"] > 0:
+            self.create_timer(p["report_period"], self._publish_counts)
+        self.get_logger().info(
+            f"recording to {self._writer.path} (chunk {p['chunk_size']} B, {p['compression']}); "
+            f"topics matching {p['include_regex']!r}"
+            + (f" except {p['exclude_regex']!r}" if p["exclude_regex"] else ""))
+        self.discover_topics()
+
+    def _declare_parameters(self) -> None:
+        def fixed(description, **ranges):
+            return ParameterDescriptor(description=description, read_only=True, **ranges)
+
+        def integer_range(low, high):
+            return {"integer_range": [IntegerRange(from_value=low, to_value=high, step=1)]}
+
+        def float_range(low, high):
+            return {"floating_point_range": [FloatingPointRange(from_value=low, to_value=high,
+                                                                step=0.0)]}
+
+        declarations = [
+            ("output", "", fixed("bag folder to create (default rosbag2_<date>-<time>)")),
+            ("overwrite", False, fixed("replace an existing bag folder of that name")),
+            ("include_regex", ".*", ParameterDescriptor(
+                description="record topics fully matching this regex (checked at discovery)")),
+            ("exclude_regex", "", ParameterDescriptor(
+                description="never record topics fully matching this regex ('' = none)")),
+            ("include_hidden_topics", False, ParameterDescriptor(
+                description="also record hidden topics (a name part starting with '_')")),
+            ("chunk_size", DEFAULT_CHUNK_SIZE, fixed(
+                "uncompressed bytes per MCAP chunk: what a SIGKILL can lose at most",
+                **integer_range(1024, 64 * 1024 * 1024))),
+            ("compression", "zstd", fixed(f"chunk compression: {', '.join(sorted(COMPRESSIONS))}")),
+            ("queue_depth", 5000, fixed("per-topic subscription queue (messages)",
+                                        **integer_range(1, 1_000_000))),
+            ("discovery_period", 0.2, fixed("seconds between graph scans for new topics",
+                                            **float_range(0.01, 60.0))),
+            ("poll_period", 0.01, fixed("seconds between takes from the queues; keep "
+                                        "queue_depth above rate x poll_period",
+                                        **float_range(0.001, 1.0))),
+            ("report_period", 1.0, fixed("seconds between message-count reports on /diagnostics "
+                                         "(0 = none)", **float_range(0.0, 3600.0))),
+        ]
+        try:
+            for name, default, descriptor in declarations:
+                self.declare_parameter(name, default, descriptor)
+        except ParameterException as error:
+            raise RecorderConfigError(str(error)) from None
+
+    def _validate_parameters(self, parameters) -> SetParametersResult:
+        """Accept new topic patterns only if they compile; they apply to topics found later."""
+        values = {name: self.get_parameter(name).value
+                  for name in ("include_regex", "exclude_regex", "include_hidden_topics")}
+        for parameter in parameters:
+            if parameter.name in values:
+                values[parameter.name] = parameter.value
+        try:
+            topic_filter = TopicFilter(values["include_regex"], values["exclude_regex"],
+                                       bool(values["include_hidden_topics"]))
+        except (ValueError, TypeError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        self._filter = topic_filter
+        return SetParametersResult(successful=True)
+
+    def _warn_once(self, topic: str, text: str) -> None:
+        if topic not in self._warned:
+            self._warned.add(topic)
+            self.get_logger().warning(f"not recording {topic}: {text}")
+
+    def discover_topics(self) -> None:
+        """Subscribe to every selected topic that has a publisher and is not recorded yet."""
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recordings or not self._filter(topic):
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue
+            type_name = types[0]
+            if len(types) > 1:
+                self.get_logger().warning(f"{topic} has several types {types}; recording {type_name}")
+            try:
+                msg_type = message_class(type_name)
+            except LookupError as error:
+                self._warn_once(topic, str(error))
+                continue
+            offered = [info.qos_profile for info in publishers if info.topic_type == type_name]
+            channel_id = self._writer.add_topic(
+                topic, type_name, offered_qos_profiles=[qos_to_record(q) for q in offered],
+                type_description_hash=str(publishers[0].topic_type_hash))
+            subscription = self._intake.create_subscription(
+                msg_type, topic, lambda _: None, subscription_qos(offered, self._queue_depth),
+                raw=True)
+            self._recordings[topic] = _Recording(subscription, channel_id)
+            self.get_logger().info(f"recording {topic} [{type_name}]")
+
+    def take_messages(self) -> None:
+        """Move every queued message into the bag: raw bytes and middleware timestamps only."""
+        write = self._writer.write
+        for recording in self._recordings.values():
+            handle = recording.subscription.handle
+            msg_type = recording.subscription.msg_type
+            with handle:
+                while (taken := handle.take_message(msg_type, True)) is not None:
+                    data, info = taken
+                    write(recording.channel_id, info["received_timestamp"] or time.time_ns(), data,
+                          info["source_timestamp"], info["publication_sequence_number"] or 0)
+
+    def counts(self) -> dict[str, int]:
+        return self._writer.counts()
+
+    def _publish_counts(self) -> None:
+        counts = self.counts()
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK, name=f"{self.get_name()}: recording",
+            hardware_id=str(self._writer.bag_dir),
+            message=f"{sum(counts.values())} messages on {len(counts)} topics",
+            values=[KeyValue(key=topic, value=str(count)) for topic, count in sorted(counts.items())])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics.publish(array)
+
+    def finish(self) -> None:
+        """Take what is still queued, then close the bag (summary, indexes, metadata.yaml)."""
+        self.take_messages()
+        metadata = self._writer.close()
+        counts = ", ".join(f"{t.name}={t.message_count}" for t in metadata.topics)
+        self.get_logger().info(f"bag {self._writer.bag_dir} complete: {metadata.message_count} "
+                               f"messages ({counts})")
+        self._intake.destroy_node()
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        node = RecorderNode()
+    except RecorderConfigError as error:
+        print(f"recorder_node: cannot start: {error}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 1
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        node.finish()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,331 @@
+"""recorder_node as a real process: every topic recorded exactly, readable by independent tools,
+complete after SIGINT/SIGTERM, repairable after SIGKILL, and refusing a bad output folder.
+
+Run as a script (`python test_recorder.py publish ...`) this file is also the test publisher:
+JointState messages with known values, published only once a subscriber has matched, so the
+number published is exactly what a recorder can be asked to hold.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ros_harness import BIN, CONFIG, wait_for
+
+STARTUP = 30.0  # processes import rclpy (and numpy) on a shared, loaded machine
+TYPE = "sensor_msgs/msg/JointState"
+
+
+# --- the test publisher ---------------------------------------------------------------------
+
+def expected_values(k: int) -> dict:
+    """The content of message k of the test publisher."""
+    return {"sec": k // 1000, "nanosec": (k % 1000) * 1_000_000, "position": float(k),
+            "velocity": 0.5 * k, "effort": -float(k)}
+
+
+def publish_main(argv) -> int:
+    """Publish `count` JointStates per topic at `rate` Hz once every topic has a subscriber."""
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--topic", action="append", required=True,
+                        help="name:reliable|best_effort[:transient_local]")
+    parser.add_argument("--count", type=int, required=True)
+    parser.add_argument("--rate", type=float, default=1000.0)
+    parser.add_argument("--no-wait", action="store_true", help="publish without waiting for subscribers")
+    parser.add_argument("--linger", type=float, default=0.0, help="seconds to stay up afterwards")
+    args = parser.parse_args(argv)
+    rclpy.init()
+    node = rclpy.create_node("test_publisher")
+    publishers = []
+    for spec in args.topic:
+        name, reliability, *durability = spec.split(":")
+        qos = QoSProfile(depth=max(args.count, 10),
+                         reliability=ReliabilityPolicy[reliability.upper()],
+                         durability=DurabilityPolicy[(durability or ["volatile"])[0].upper()])
+        publishers.append(node.create_publisher(JointState, name, qos))
+    while not args.no_wait and any(p.get_subscription_count() == 0 for p in publishers):
+        time.sleep(0.01)
+    message = JointState(name=["joint"])
+    start = time.monotonic()
+    for k in range(args.count):
+        values = expected_values(k)
+        message.header.stamp.sec, message.header.stamp.nanosec = values["sec"], values["nanosec"]
+        message.position, message.velocity = [values["position"]], [values["velocity"]]
+        message.effort = [values["effort"]]
+        for publisher in publishers:
+            publisher.publish(message)
+        delay = start + (k + 1) / args.rate - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+    for publisher in publishers:
+        publisher.wait_for_all_acked(Duration(seconds=10))
+    print(json.dumps({"published": args.count, "topics": [p.topic_name for p in publishers]}),
+          flush=True)
+    time.sleep(args.linger)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def start_publisher(graph, *topics: str, count: int, rate: float = 1000.0, **options):
+    args = [__file__, "publish", "--count", str(count), "--rate", str(rate)]
+    for topic in topics:
+        args += ["--topic", topic]
+    for name, value in options.items():
+        flag = "--" + name.replace("_", "-")
+        args += [flag] if value is True else [flag, str(value)]
+    return graph.start("python", args=args)
+
+
+def published_count(publisher, timeout: float = 60.0) -> int:
+    """Wait for the publisher to finish; the count it reports."""
+    wait_for(lambda: '"published"' in publisher.output(), timeout, what="test publisher to finish")
+    line = next(l for l in publisher.output().splitlines() if l.startswith('{"published"'))
+    return json.loads(line)["published"]
+
+
+# --- helpers for recorder tests -------------------------------------------------------------
+
+def start_recorder(graph, bag: Path, **params):
+    params = {"output": str(bag), "discovery_period": 0.05, **params}
+    return graph.start("recorder_node", params=params)
+
+
+def wait_recording(recorder, *topics: str, timeout: float = STARTUP) -> None:
+    """Until the recorder has logged that it subscribed to every one of `topics`."""
+    wait_for(lambda: all(f"recording {t} [" in recorder.output() for t in topics), timeout,
+             what=f"recorder to subscribe to {topics}")
+
+
+def stop(process, sig=signal.SIGINT) -> int:
+    return process.stop(sig, timeout=20.0)
+
+
+def final_output(process) -> str:
+    """The whole log of a process that has been stopped."""
+    return process.log_path.read_text(errors="replace")
+
+
+def decoded_messages(mcap_file: Path):
+    """(topic, decoded) of every message, read by the mcap library with CRC checks and
+    decoded by mcap-ros2-support from the schemas in the file alone."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(mcap_file, "rb") as stream:
+        reader = make_reader(stream, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        decoded = [(channel.topic, message) for _, channel, _, message in
+                   reader.iter_decoded_messages()]
+        return reader.get_header(), summary, decoded
+
+
+def assert_values(decoded, topic: str, count: int) -> None:
+    messages = [m for t, m in decoded if t == topic]
+    assert len(messages) == count, f"{topic}: {len(messages)} recorded, {count} published"
+    for k, message in enumerate(messages):
+        values = expected_values(k)
+        assert (message.header.stamp.sec, message.header.stamp.nanosec) == (values["sec"],
+                                                                           values["nanosec"])
+        assert list(message.name) == ["joint"]
+        assert list(message.position) == [values["position"]]
+        assert list(message.velocity) == [values["velocity"]]
+        assert list(message.effort) == [values["effort"]]
+
+
+# --- tests ----------------------------------------------------------------------------------
+
+def test_records_every_topic_exactly_including_late_and_latched_ones(ros_graph, tmp_path):
+    # a latched topic published before the recorder exists: matching transient-local QoS gets it
+    latched = start_publisher(ros_graph, "/latched:reliable:transient_local", count=1,
+                              no_wait=True, linger=60)
+    published_count(latched)
+    bag = tmp_path / "run"
+    recorder = start_recorder(ros_graph, bag)
+    wait_recording(recorder, "/latched")
+    loop = start_publisher(ros_graph, "/servo/state:reliable", "/servo/friction:reliable",
+                           count=2000)
+    assert published_count(loop) == 2000
+    # a topic that only appears now, while the recording runs
+    late = start_publisher(ros_graph, "/late:best_effort", count=200, rate=200.0)
+    assert published_count(late) == 200
+    time.sleep(0.3)
+    assert stop(recorder) == 0
+    assert "complete" in final_output(recorder)
+
+    header, summary, decoded = decoded_messages(bag / "run_0.mcap")
+    assert header.profile == "ros2"
+    assert summary.statistics.chunk_count >= 2
+    assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    assert_values(decoded, "/servo/state", 2000)
+    assert_values(decoded, "/servo/friction", 2000)
+    assert_values(decoded, "/latched", 1)
+    # best effort: whatever arrived is exact and in order (localhost normally loses nothing)
+    late_messages = [m for t, m in decoded if t == "/late"]
+    assert 0 < len(late_messages) <= 200
+    positions = [m.position[0] for m in late_messages]
+    assert positions == sorted(positions)
+
+    schemas = {s.name: s for s in summary.schemas.values()}
+    definition = schemas[TYPE].data.decode()
+    assert schemas[TYPE].encoding == "ros2msg"
+    assert "\nMSG: std_msgs/Header\n" in definition and "\nMSG: builtin_interfaces/Time\n" in definition
+    channels = {c.topic: c for c in summary.channels.values()}
+    assert channels["/servo/state"].message_encoding == "cdr"
+    assert channels["/servo/state"].metadata["topic_type_hash"].startswith("RIHS01_")
+    offered = yaml.safe_load(channels["/latched"].metadata["offered_qos_profiles"])
+    assert offered[0]["reliability"] == "reliable" and offered[0]["durability"] == "transient_local"
+
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["version"] == 9 and info["storage_identifier"] == "mcap"
+    assert info["relative_file_paths"] == ["run_0.mcap"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    assert counts["/servo/state"] == counts["/servo/friction"] == 2000
+    assert info["message_count"] == sum(counts.values()) == summary.statistics.message_count
+    assert info["files"][0]["message_count"] == info["message_count"]
+    state_topic = next(t["topic_metadata"] for t in info["topics_with_message_count"]
+                       if t["topic_metadata"]["name"] == "/servo/state")
+    assert state_topic["type"] == TYPE and state_topic["serialization_format"] == "cdr"
+    assert state_topic["offered_qos_profiles"][0]["reliability"] == "reliable"
+
+
+def test_sigterm_leaves_a_complete_bag(ros_graph, tmp_path):
+    from svm_friction_ros.bag import BagReader
+
+    bag = tmp_path / "terminated"
+    recorder = start_recorder(ros_graph, bag, chunk_size=8192, compression="lz4")
+    publisher = start_publisher(ros_graph, "/servo/state:reliable", count=1500)
+    assert published_count(publisher) == 1500
+    time.sleep(0.3)
+    assert stop(recorder, signal.SIGTERM) == 0
+    with BagReader(bag) as reader:
+        assert reader.verify() == reader.message_count
+        assert reader.topics["/servo/state"].message_count == 1500
+    _, summary, decoded = decoded_messages(bag / "terminated_0.mcap")
+    assert {c.compression for c in summary.chunk_indexes} == {"lz4"}
+    assert_values(decoded, "/servo/state", 1500)
+
+
+def test_sigkill_loses_at_most_the_last_chunk_and_repair_makes_the_bag_whole(ros_graph, tmp_path):
+    from svm_friction_ros.bag import BagError, BagReader
+
+    chunk_size = 16 * 1024
+    bag = tmp_path / "killed"
+    recorder = start_recorder(ros_graph, bag, chunk_size=chunk_size,
+                              exclude_regex="/(rosout|diagnostics|parameter_events)")
+    publisher = start_publisher(ros_graph, "/servo/state:reliable", count=3000)
+    published = published_count(publisher)
+    time.sleep(0.5)  # everything taken from the queue into the open chunk
+    stop(recorder, signal.SIGKILL)
+    with pytest.raises(BagError, match="killed"):
+        BagReader(bag)
+
+    repair = subprocess.run([str(BIN / "bag_repair"), str(bag)], capture_output=True, text=True,
+                            timeout=60)
+    assert repair.returncode == 0, repair.stderr
+    with BagReader(bag) as reader:
+        reader.verify()
+        recovered = reader.topics["/servo/state"].message_count
+    _, _, decoded = decoded_messages(bag / "killed_0.mcap")
+    assert_values(decoded, "/servo/state", recovered)  # an exact prefix of what was published
+    # a Message record: opcode, length, channel, sequence, log and publish time, then the data
+    record_bytes = 1 + 8 + 2 + 4 + 8 + 8 + len(_serialized_example())
+    per_chunk = chunk_size // record_bytes + 1
+    lost = published - recovered
+    print(f"SIGKILL: published {published}, recovered {recovered}, lost {lost} "
+          f"(one chunk holds ~{per_chunk})")
+    assert 0 <= lost <= per_chunk
+    assert (bag / "killed_0.mcap.damaged").exists()
+    assert "repaired" in repair.stdout
+
+
+def _serialized_example() -> bytes:
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    return serialize_message(JointState(name=["joint"], position=[1.0], velocity=[1.0], effort=[1.0]))
+
+
+def test_output_folder_that_cannot_be_written_is_reported_at_start(ros_graph, tmp_path):
+    not_a_folder = tmp_path / "file"
+    not_a_folder.write_text("x")
+    recorder = ros_graph.start("recorder_node", params={"output": str(not_a_folder / "bag")})
+    wait_for(lambda: not recorder.alive(), STARTUP, what="recorder to refuse the output folder")
+    assert recorder.proc.returncode == 1
+    assert f"cannot create bag folder {not_a_folder / 'bag'}" in recorder.output()
+    assert "Traceback" not in recorder.output()
+
+
+def test_an_existing_bag_is_never_overwritten_unless_asked(ros_graph, tmp_path):
+    bag = tmp_path / "existing"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("precious")
+    recorder = start_recorder(ros_graph, bag)
+    wait_for(lambda: not recorder.alive(), STARTUP, what="recorder to refuse an existing bag")
+    assert recorder.proc.returncode == 1 and "already exists" in recorder.output()
+    assert (bag / "metadata.yaml").read_text() == "precious"
+    recorder = start_recorder(ros_graph, bag, overwrite=True)
+    wait_for(lambda: "recording to" in recorder.output(), STARTUP, what="recorder to start")
+    assert stop(recorder) == 0
+    assert "rosbag2_bagfile_information" in (bag / "metadata.yaml").read_text()
+
+
+def test_bad_topic_pattern_is_rejected_with_a_reason(ros_graph, ros_probe, tmp_path):
+    recorder = start_recorder(ros_graph, tmp_path / "patterns")
+    wait_for(lambda: "recording to" in recorder.output(), STARTUP, what="recorder to start")
+    results = ros_probe.set_parameters("recorder", {"include_regex": "(unclosed"})
+    assert not results[0].successful and "pattern" in results[0].reason
+    results = ros_probe.set_parameters("recorder", {"chunk_size": 4096})
+    assert not results[0].successful
+    assert ros_probe.get_parameters("recorder", ["include_regex"]) == {"include_regex": ".*"}
+    assert stop(recorder) == 0
+
+
+@pytest.mark.skipif(not (BIN / "plant_node").exists(), reason="plant_node not installed yet")
+def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, tmp_path):
+    """The realtime plant starts publishing at once, so the recording starts at some sample F
+    (when discovery matched); from there every sample up to the plant's last is in the bag,
+    once: recorded = published - F."""
+    from svm_friction_ros.bag import BagReader, read_joint_states
+
+    bag = tmp_path / "plant"
+    recorder = start_recorder(ros_graph, bag, include_regex="/servo/.*|/diagnostics")
+    plant = ros_graph.start("plant_node", CONFIG / "system1_lugre.yaml", params={"duration": 5.0})
+    wait_for(lambda: "duration reached" in plant.output(), 120.0, what="plant to finish")
+    time.sleep(2.5)  # the plant's next once-a-second diagnostics carry its final count
+    assert stop(recorder) == 0
+    with BagReader(bag) as reader:
+        reader.verify()
+        series = {topic: read_joint_states(reader, topic) for topic in ("/servo/state", "/servo/friction")}
+        published = max(int(values["published"]) for values in diagnostics_of(reader, "plant_node"))
+    for topic, states in series.items():
+        samples = list((states.stamp * 1000).round().astype(int))
+        first = samples[0]
+        print(f"plant published {published} on {topic}, the bag holds {len(samples)} from sample {first}")
+        assert samples == list(range(first, published))
+        assert len(samples) > 1000
+
+
+def diagnostics_of(reader, node: str):
+    """The key-value pairs of every recorded /diagnostics status whose name starts with `node`."""
+    for _, array in reader.decoded(["/diagnostics"]):
+        for status in array.status:
+            if status.name.startswith(node):
+                yield {kv.key: kv.value for kv in status.values}
+
+
+if __name__ == "__main__" and sys.argv[1:2] == ["publish"]:
+    sys.exit(publish_main(sys.argv[2:]))
