@@ -1,0 +1,235 @@
+"""Player node: replays a bag onto its topics with the recorded timing.
+
+Messages are published as the raw CDR bytes from the bag (no decoding), in log-time order,
+each at `start + (log_time - first) / rate`, with the QoS the recorded publishers offered
+(rosbag2's rule: their common profile, else reliable/volatile). Options: `rate` (changeable
+while playing), `start_offset`, `loop`, include/exclude topic patterns, `clock_frequency`
+(publish /clock from bag time, replacing any recorded /clock), and a start that waits for
+subscribers. When playback ends it waits for reliable subscribers to acknowledge, then exits.
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+
+import rclpy
+from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.duration import Duration
+from rclpy.exceptions import ParameterException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
+
+from svm_friction_ros.bag import BagError, BagReader, TopicFilter
+from svm_friction_ros.bag.rclpy_bridge import message_class, publisher_qos
+
+CLOCK_TOPIC = "/clock"
+
+
+class PlayerConfigError(ValueError):
+    """A parameter or bag the player cannot start with; the message says which and why."""
+
+
+class PlaybackClock:
+    """Maps bag time to wall time at a rate that may change while playing (thread-safe)."""
+
+    def __init__(self, rate: float):
+        self._lock = threading.Lock()
+        self._rate = rate
+        self._anchor_bag = 0
+        self._anchor_wall = time.monotonic_ns()
+
+    def start(self, bag_time: int) -> None:
+        """Bag time `bag_time` is now."""
+        with self._lock:
+            self._anchor_bag, self._anchor_wall = bag_time, time.monotonic_ns()
+
+    def set_rate(self, rate: float) -> None:
+        """Keep the current bag time, continue at `rate`."""
+        with self._lock:
+            now = time.monotonic_ns()
+            self._anchor_bag += int((now - self._anchor_wall) * self._rate)
+            self._anchor_wall, self._rate = now, rate
+
+    def seconds_until(self, bag_time: int) -> float:
+        """Wall seconds until `bag_time` is due (negative when late)."""
+        with self._lock:
+            due = self._anchor_wall + (bag_time - self._anchor_bag) / self._rate
+        return (due - time.monotonic_ns()) / 1e9
+
+
+class PlayerNode(Node):
+    """Publishes the selected topics of one bag; `play` runs in its own thread."""
+
+    def __init__(self, stop: threading.Event):
+        super().__init__("player")
+        self._stop = stop
+        self._declare_parameters()
+        p = {name: self.get_parameter(name).value for name in (
+            "bag", "rate", "start_offset", "loop", "include_regex", "exclude_regex",
+            "clock_frequency", "queue_depth", "start_delay", "wait_for_subscribers")}
+        if not p["bag"]:
+            raise PlayerConfigError("parameter 'bag' (bag folder or .mcap file) is required")
+        try:
+            topic_filter = TopicFilter(p["include_regex"], p["exclude_regex"], include_hidden=True)
+            self._bag = BagReader(p["bag"])
+        except (BagError, ValueError) as error:
+            raise PlayerConfigError(str(error)) from None
+        self._options = p
+        self._clock = PlaybackClock(p["rate"])
+        self._clock_period_ns = int(1e9 / p["clock_frequency"]) if p["clock_frequency"] > 0 else 0
+        self._clock_publisher = (self.create_publisher(Clock, CLOCK_TOPIC, 10)
+                                 if self._clock_period_ns else None)
+        self._publishers = {}
+        for name, topic in sorted(self._bag.topics.items()):
+            if not topic_filter(name) or (self._clock_publisher and name == CLOCK_TOPIC):
+                continue
+            try:
+                msg_type = message_class(topic.type)
+            except LookupError as error:
+                self.get_logger().warning(f"not playing {name}: {error}")
+                continue
+            self._publishers[name] = self.create_publisher(
+                msg_type, name, publisher_qos(topic.offered_qos_profiles, p["queue_depth"]))
+        if not self._publishers:
+            raise PlayerConfigError(f"{self._bag.path}: no topic to play (bag has "
+                                    f"{', '.join(sorted(self._bag.topics)) or 'none'})")
+        self.published = 0
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(f"playing {self._bag.path}: {', '.join(self._publishers)} at "
+                               f"rate {p['rate']}")
+
+    def _declare_parameters(self) -> None:
+        def fixed(description, **ranges):
+            return ParameterDescriptor(description=description, read_only=True, **ranges)
+
+        def positive(low, high):
+            return {"floating_point_range": [FloatingPointRange(from_value=low, to_value=high,
+                                                                step=0.0)]}
+
+        declarations = [
+            ("bag", "", fixed("bag folder or .mcap file to play")),
+            ("rate", 1.0, ParameterDescriptor(description="playback speed factor (2 = twice as fast)",
+                                              **positive(0.001, 1000.0))),
+            ("start_offset", 0.0, fixed("seconds of the bag to skip", **positive(0.0, 1e9))),
+            ("loop", False, fixed("start again at the end")),
+            ("include_regex", ".*", fixed("play topics fully matching this regex")),
+            ("exclude_regex", "", fixed("never play topics fully matching this regex")),
+            ("clock_frequency", 0.0, fixed("publish /clock from bag time at this many Hz of bag "
+                                           "time (0 = no clock)", **positive(0.0, 10000.0))),
+            ("queue_depth", 1000, fixed("publisher history depth", integer_range=[
+                IntegerRange(from_value=1, to_value=1_000_000, step=1)])),
+            ("start_delay", 0.0, fixed("seconds to wait before playing", **positive(0.0, 3600.0))),
+            ("wait_for_subscribers", 0, fixed(
+                "before playing, wait until every played topic has this many subscribers",
+                integer_range=[IntegerRange(from_value=0, to_value=1000, step=1)])),
+        ]
+        try:
+            for name, default, descriptor in declarations:
+                self.declare_parameter(name, default, descriptor)
+        except ParameterException as error:
+            raise PlayerConfigError(str(error)) from None
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        for parameter in parameters:
+            if parameter.name == "rate":
+                self._clock.set_rate(float(parameter.value))
+        return SetParametersResult(successful=True)
+
+    def _wait(self, seconds: float) -> bool:
+        """Sleep unless stopped; False when stopped."""
+        return not (seconds > 0 and self._stop.wait(seconds)) and not self._stop.is_set()
+
+    def _wait_for_subscribers(self) -> bool:
+        wanted = self._options["wait_for_subscribers"]
+        while any(p.get_subscription_count() < wanted for p in self._publishers.values()):
+            if not self._wait(0.02):
+                return False
+        return True
+
+    def play(self) -> None:
+        """The playback loop: once, or until stopped when looping."""
+        if not (self._wait(self._options["start_delay"]) and self._wait_for_subscribers()):
+            return
+        start = self._bag.start_time + int(self._options["start_offset"] * 1e9)
+        while not self._stop.is_set():
+            self._play_once(start)
+            if not self._options["loop"]:
+                break
+
+    def _play_once(self, start: int) -> None:
+        self._clock.start(start)
+        next_tick = start
+        for message in self._bag.messages(self._publishers, start_time=start):
+            while self._clock_period_ns and next_tick <= message.log_time:
+                if not self._wait(self._clock.seconds_until(next_tick)):
+                    return
+                self._clock_publisher.publish(Clock(clock=_time_msg(next_tick)))
+                next_tick += self._clock_period_ns
+            if not self._wait(self._clock.seconds_until(message.log_time)):
+                return
+            self._publishers[message.topic].publish(message.data)
+            self.published += 1
+
+    def wait_for_acknowledgements(self, timeout: float = 5.0) -> None:
+        for publisher in self._publishers.values():
+            publisher.wait_for_all_acked(Duration(seconds=timeout))
+
+    def close(self) -> None:
+        self._bag.close()
+
+
+def _time_msg(nanoseconds: int) -> Time:
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        node = PlayerNode(stop)
+    except PlayerConfigError as error:
+        print(f"player_node: cannot start: {error}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 1
+    failure: list[BagError] = []
+
+    def play():
+        try:
+            node.play()
+        except BagError as error:
+            failure.append(error)
+        finally:
+            stop.set()
+
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    player = threading.Thread(target=play, name="playback")
+    started = time.monotonic()
+    player.start()
+    try:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        stop.set()
+        player.join()
+        node.wait_for_acknowledgements()
+        if failure:
+            node.get_logger().error(str(failure[0]))
+        node.get_logger().info(f"published {node.published} messages in "
+                               f"{time.monotonic() - started:.3f} s")
+        node.close()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 1 if failure else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
