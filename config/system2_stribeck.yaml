@@ -1,0 +1,34 @@
+# System 2 of the paper (Section 4, Figs. 7-12): m = 0.0026 kg·m², set-valued Stribeck friction
+# (30)-(32) with Table 2, T = 1 ms; the controller settings of system 1 unchanged
+# (x_d = sin t, kp = 5, kd = 1; with --model, the SVM trained on system 1).
+plant_node:
+  ros__parameters:
+    system: stribeck
+    mass: 0.0026
+    friction:
+      b_pos: 0.0828
+      b_neg: 0.0790
+      fs_pos: 0.5735
+      fs_neg: 0.5123
+      fc_pos: 0.3990
+      fc_neg: 0.3887
+      vs_pos: 0.0688
+      vs_neg: 0.0817
+    sample_period: 0.001
+    clock_mode: realtime
+    watchdog_timeout: 0.02
+    lockstep_command_timeout: 1.0
+
+controller_node:
+  ros__parameters:
+    kp: 5.0
+    kd: 1.0
+    compensation: none
+    compensation_input: measured
+    model_path: ""
+    reference:
+      type: sine
+      amplitude: 1.0
+      frequency: 1.0
+      offset: 0.0
+    stale_state_timeout: 0.1

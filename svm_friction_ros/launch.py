@@ -1,0 +1,221 @@
+"""The main command: the emulated servo loop as separate node processes, then a summary.
+
+There is no `ros2 launch` on these machines, so this is plain process management: it starts the
+plant and controller (and the recorder, when asked and installed) with
+`--ros-args --params-file config/<system>.yaml`, lets them run, stops them with SIGINT
+(escalating to SIGTERM, then SIGKILL), and prints the RMS tracking error and the loop figures
+that the nodes wrote to their report files.
+
+    svm_friction_demo --system 1 --duration 20
+    python -m svm_friction_ros.launch --system 2 --clock-mode lockstep --model out/model.json
+
+Discovery is limited to this host unless --discovery subnet is given.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+CONFIG_FILES = {1: "system1_lugre.yaml", 2: "system2_stribeck.yaml"}
+STOP_ESCALATION = ((signal.SIGINT, 10.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0))
+
+
+def config_file(system: int) -> Path:
+    """The system's parameter file: from the source tree, or from an installed share folder."""
+    name = CONFIG_FILES[system]
+    source = Path(__file__).resolve().parent.parent / "config" / name
+    if source.exists():
+        return source
+    from ament_index_python.packages import get_package_share_directory
+    return Path(get_package_share_directory("svm_friction_ros")) / "config" / name
+
+
+def node_executable(name: str) -> str | None:
+    """A node's console script: beside this Python first (a venv), then on PATH."""
+    beside = Path(sys.executable).parent / name
+    return str(beside) if beside.exists() else shutil.which(name)
+
+
+def ros_environment(domain_id: int, discovery: str) -> dict:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST" if discovery == "localhost" else "SUBNET"
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+class NodeRun:
+    """One node process, its output in `<out>/<name>.log`."""
+
+    def __init__(self, name: str, command: list[str], env: dict, out: Path):
+        self.name = name
+        self.log_path = out / f"{name}.log"
+        self._log = open(self.log_path, "wb")
+        self.proc = subprocess.Popen(command, env=env, stdout=self._log, stderr=subprocess.STDOUT,
+                                     start_new_session=True)  # our SIGINT reaches it only from us
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL, each after a grace period."""
+        for sig, grace in STOP_ESCALATION:
+            if not self.alive():
+                break
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(grace)
+            except subprocess.TimeoutExpired:
+                print(f"{self.name} did not stop on {sig.name}", file=sys.stderr)
+        self._log.close()
+        return self.proc.returncode
+
+    def tail(self, lines: int = 15) -> str:
+        return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+
+
+def parse_arguments(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--system", type=int, choices=sorted(CONFIG_FILES), default=1,
+                        help="1: LuGre, Table 1; 2: set-valued Stribeck, Table 2")
+    parser.add_argument("--duration", type=float, default=20.0, help="sample time to run [s]")
+    parser.add_argument("--clock-mode", choices=("realtime", "lockstep"), default="realtime")
+    parser.add_argument("--model", type=Path, help="SVR model file: compensate friction with it")
+    parser.add_argument("--compensation-input", choices=("measured", "desired"))
+    parser.add_argument("--record", action="store_true", help="also run the recorder node")
+    parser.add_argument("--out", type=Path, default=Path("out/demo"), help="logs, reports, bag")
+    parser.add_argument("--domain-id", type=int, default=0, help="ROS_DOMAIN_ID (0-101)")
+    parser.add_argument("--discovery", choices=("localhost", "subnet"), default="localhost")
+    parser.add_argument("--param", action="append", default=[], metavar="NODE:NAME:=VALUE",
+                        help="extra parameter, e.g. controller_node:kp:=8.0 (repeatable)")
+    args = parser.parse_args(argv)
+    if not 0 <= args.domain_id <= 101:
+        parser.error("--domain-id must be within 0..101")
+    if args.duration <= 0:
+        parser.error("--duration must be > 0")
+    for item in args.param:
+        if ":" not in item.split(":=")[0]:
+            parser.error(f"--param {item!r} is not NODE:NAME:=VALUE")
+    return args
+
+
+def node_parameters(args, node: str, report: Path) -> list[str]:
+    """The `-p name:=value` overrides on top of the system's parameter file."""
+    values = {"report_file": str(report)}
+    if node == "plant_node":
+        values.update({"clock_mode": args.clock_mode, "duration": repr(args.duration)})
+    else:
+        if args.clock_mode == "lockstep":
+            values["use_sim_time"] = "true"
+        if args.model is not None:
+            values.update({"compensation": "svm", "model_path": str(args.model.resolve())})
+        if args.compensation_input:
+            values["compensation_input"] = args.compensation_input
+    for item in args.param:
+        target, assignment = item.split(":", 1)
+        if target == node:
+            name, value = assignment.split(":=", 1)
+            values[name] = value
+    return [arg for name, value in values.items() for arg in ("-p", f"{name}:={value}")]
+
+
+def run(args) -> dict:
+    """Start the graph, wait for the plant to finish its duration, stop the rest, read reports."""
+    out = args.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    env = ros_environment(args.domain_id, args.discovery)
+    params_file = config_file(args.system)
+    names = ["controller_node", "plant_node"]
+    if args.record:
+        if node_executable("recorder_node") is None:
+            raise SystemExit("--record: the recorder_node executable is not installed")
+        names.insert(0, "recorder_node")
+    runs: dict[str, NodeRun] = {}
+    reports = {name: out / f"{name}_report.json" for name in names}
+    for report in reports.values():
+        report.unlink(missing_ok=True)
+    try:
+        for name in names:
+            executable = node_executable(name)
+            if executable is None:
+                raise SystemExit(f"{name} is not installed (pip install -e . or colcon build)")
+            ros_args = ["--ros-args", "--params-file", str(params_file)]
+            if name == "recorder_node":
+                ros_args += ["-p", f"output:={out / 'bag'}"]
+            else:
+                ros_args += node_parameters(args, name, reports[name])
+            runs[name] = NodeRun(name, [executable, *ros_args], env, out)
+        plant = runs["plant_node"]
+        # lockstep may run slower than real time on a loaded machine; allow a generous margin
+        deadline = time.monotonic() + args.duration * (10 if args.clock_mode == "lockstep" else 1) + 30
+        while plant.alive() and time.monotonic() < deadline:
+            for run_ in runs.values():
+                if run_ is not plant and not run_.alive():
+                    raise SystemExit(f"{run_.name} exited early:\n{run_.tail()}")
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        print("interrupted: stopping the nodes", file=sys.stderr)
+    finally:
+        for name in ("plant_node", "controller_node", "recorder_node"):  # the recorder last
+            if name in runs:
+                runs[name].stop()
+    summary = {"system": args.system, "clock_mode": args.clock_mode, "duration": args.duration,
+               "out": str(out)}
+    for name in runs:
+        summary[name] = json.loads(reports[name].read_text()) if reports[name].exists() else {}
+    return summary
+
+
+def print_summary(summary: dict) -> None:
+    plant, controller = summary.get("plant_node", {}), summary.get("controller_node", {})
+
+    def row(label, value, unit=""):
+        text = f"{value:.4g}" if isinstance(value, float) else str(value)
+        print(f"  {label:<34} {text} {unit}".rstrip())
+
+    print(f"system {summary['system']}, {summary['clock_mode']}, {summary['duration']} s "
+          f"— logs and reports in {summary['out']}")
+    print("tracking")
+    row("RMS position error", controller.get("rms_position_error", math.nan), "rad")
+    row("max |position error|", controller.get("max_abs_position_error", math.nan), "rad")
+    row("commands published", controller.get("commands_published", 0))
+    print("loop (plant_node)")
+    row("samples integrated", plant.get("samples_integrated", 0))
+    row("achieved rate", plant.get("achieved_rate_hz", math.nan), "samples/s")
+    if summary["clock_mode"] == "realtime":
+        row("fresh-command fraction", plant.get("fresh_command_fraction", math.nan))
+        for key, label in (("period_jitter", "period jitter"), ("round_trip", "state→command round trip")):
+            row(f"{label} p50 / p99 / max", "{:.0f} / {:.0f} / {:.0f}".format(
+                plant.get(f"{key}_p50_us", math.nan), plant.get(f"{key}_p99_us", math.nan),
+                plant.get(f"{key}_max_us", math.nan)), "µs")
+        row("longest period", plant.get("period_max_us", math.nan), "µs")
+        row("watchdog samples (zero torque)", plant.get("watchdog_samples", 0))
+    else:
+        row("command timeouts", plant.get("lockstep_timeouts", 0))
+    row("bad commands", plant.get("bad_commands", 0))
+    row("CPU plant / controller", "{:.0f} % / {:.0f} %".format(plant.get("cpu_percent", math.nan),
+                                                             controller.get("cpu_percent", math.nan)))
+
+
+def main(argv=None) -> int:
+    args = parse_arguments(argv)
+    summary = run(args)
+    print_summary(summary)
+    (Path(summary["out"]) / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    complete = "rms_position_error" in summary.get("controller_node", {}) and \
+        summary.get("plant_node", {}).get("samples_integrated", 0) > 0
+    return 0 if complete else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

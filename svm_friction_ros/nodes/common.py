@@ -1,0 +1,241 @@
+"""What the plant and controller nodes share: sample stamps, QoS, executors, parameter checks,
+loop statistics and diagnostics.
+
+Kept in one place so that both ends of the loop agree on the stamp ↔ sample mapping and on the
+QoS of the latency-critical topics.
+"""
+from __future__ import annotations
+
+import ctypes
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+JOINT_NAME = "servo"
+EXECUTORS = ("events", "single_threaded")
+RELIABILITIES = ("reliable", "best_effort")
+_PROCESS_START = time.monotonic()
+
+
+# --- sample time ↔ stamp --------------------------------------------------------------------
+
+def sample_stamp(index: int, period_ns: int) -> Time:
+    """Stamp of sample k: the plant's sample time k·T since its start, exact in nanoseconds."""
+    ns = index * period_ns
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def stamp_ns(stamp: Time) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def stamp_seconds(stamp: Time) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def joint_state(*fields: str) -> JointState:
+    """A JointState for the servo joint with one-element arrays in `fields`, reused per sample
+    (only the values and the stamp change, so no lists are built in the 1 kHz path)."""
+    msg = JointState()
+    msg.name = [JOINT_NAME]
+    for name in fields:
+        setattr(msg, name, [0.0])
+    return msg
+
+
+# --- transport --------------------------------------------------------------------------------
+
+def loop_qos(reliability: str) -> QoSProfile:
+    """QoS of /servo/state and /servo/command: keep-last, a short queue; reliable by default so
+    a recorder on the same topics loses nothing, best-effort for the naive baseline."""
+    policy = ReliabilityPolicy.RELIABLE if reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
+    depth = 10 if reliability == "reliable" else 1
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=policy)
+
+
+def make_executor(kind: str):
+    """The C++ EventsExecutor (no wait-set rebuild per callback) or rclpy's default one."""
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor()
+
+
+def run_node(node_class, args=None) -> None:
+    """init → spin until SIGINT/SIGTERM (or `node.finished`) → node.stop() → clean shutdown.
+
+    Spins with spin_once in a loop rather than spin(): rclpy 7.1's EventsExecutor.spin() does
+    not return when the context is shut down (measured: SIGINT leaves it busy-looping), while
+    spin_once raises ExternalShutdownException as it should.
+    """
+    rclpy.init(args=args)
+    node = node_class()
+    executor = make_executor(node.options.executor)
+    executor.add_node(node)
+    finished = getattr(node, "finished", None)  # a Future for nodes that can end on their own
+    try:
+        while rclpy.ok() and not (finished is not None and finished.done()):
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.stop()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def reduce_timer_slack() -> None:
+    """Let this thread's sleeps end within 1 µs of their deadline instead of Linux's default
+    50 µs slack (prctl PR_SET_TIMERSLACK); a no-op where prctl is missing."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+def apply_scheduling(cpu: int, priority: int) -> None:
+    """Pin every thread of this process (the DDS ones too) to `cpu` (-1: leave free) and give
+    them SCHED_FIFO `priority` (0: normal scheduling). Threads started later inherit both.
+
+    On a loaded machine a normal thread waiting for the CPU misses its 1 ms slot; a FIFO
+    thread preempts the others at once (Linux still reserves 5 % of each second for them).
+    """
+    for task in os.listdir("/proc/self/task"):
+        tid = int(task)
+        if cpu >= 0:
+            os.sched_setaffinity(tid, {cpu})
+        if priority > 0:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+
+
+class LoopOptions(NamedTuple):
+    executor: str
+    reliability: str
+    report_file: str
+
+
+def declare_loop_parameters(node) -> LoopOptions:
+    """The read-only parameters both loop nodes share: executor, QoS, CPU, priority, report;
+    applies the scheduling ones at once."""
+    declare = node.declare_parameter
+    executor = declare("executor", "events", describe(
+        "events (C++ EventsExecutor) or single_threaded (rclpy's default)", read_only=True,
+        choices=EXECUTORS)).value
+    reliability = declare("qos.reliability", "reliable", describe(
+        "QoS of /servo/state and /servo/command", read_only=True, choices=RELIABILITIES)).value
+    cpu = declare("cpu", -1, describe("pin the process to this CPU (-1: no pinning)", low=-1,
+                                      high=1023, integer=True, read_only=True)).value
+    priority = declare("realtime_priority", 0, describe(
+        "SCHED_FIFO priority of the process (0: normal scheduling)", low=0, high=99, integer=True,
+        read_only=True)).value
+    report_file = declare("report_file", "", describe(
+        "write the end-of-run figures here as JSON ('' : none)", read_only=True)).value
+    check_choice("executor", executor, EXECUTORS)
+    check_choice("qos.reliability", reliability, RELIABILITIES)
+    apply_scheduling(cpu, priority)
+    return LoopOptions(executor, reliability, report_file)
+
+
+# --- parameters ---------------------------------------------------------------------------------
+
+def describe(description: str, *, low: float | None = None, high: float | None = None,
+             integer: bool = False, read_only: bool = False, choices=()) -> ParameterDescriptor:
+    """A ParameterDescriptor with an optional range and the allowed choices in its text."""
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    if choices:
+        descriptor.additional_constraints = "one of: " + ", ".join(choices)
+    if low is not None:
+        if integer:
+            descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=0)]
+        else:
+            descriptor.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                                  to_value=float(high), step=0.0)]
+    return descriptor
+
+
+def check_choice(name: str, value, choices) -> None:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
+
+
+def check_positive(name: str, value) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{name} must be a finite number > 0; got {value}")
+    return value
+
+
+# --- statistics -----------------------------------------------------------------------------
+
+class MicrosecondHistogram:
+    """Durations in 1 µs bins up to a ceiling (above it: one overflow bin, and the exact max).
+
+    Constant memory however long the run, so a 10-minute loop does not grow, and exact
+    percentiles to 1 µs for the whole run or for a one-second window.
+    """
+
+    def __init__(self, ceiling_us: int = 20_000):
+        self.counts = np.zeros(ceiling_us + 1, dtype=np.int64)
+        self.maximum_us = 0.0
+
+    def add(self, duration_ns: int) -> None:
+        us = duration_ns * 1e-3
+        self.counts[min(max(int(us), 0), self.counts.size - 1)] += 1
+        if us > self.maximum_us:
+            self.maximum_us = us
+
+    def merge_into(self, total: "MicrosecondHistogram") -> None:
+        total.counts += self.counts
+        total.maximum_us = max(total.maximum_us, self.maximum_us)
+
+    def reset(self) -> None:
+        self.counts[:] = 0
+        self.maximum_us = 0.0
+
+    @property
+    def count(self) -> int:
+        return int(self.counts.sum())
+
+    def percentile_us(self, q: float) -> float:
+        """Upper edge of the bin holding the q-th percentile (NaN when empty)."""
+        cumulative = np.cumsum(self.counts)
+        if cumulative[-1] == 0:
+            return math.nan
+        index = int(np.searchsorted(cumulative, q / 100.0 * cumulative[-1]))
+        return min(float(index + 1), self.maximum_us) if index < self.counts.size - 1 else self.maximum_us
+
+    def summary(self, prefix: str) -> dict:
+        return {f"{prefix}_p50_us": self.percentile_us(50), f"{prefix}_p99_us": self.percentile_us(99),
+                f"{prefix}_max_us": self.maximum_us if self.count else math.nan}
+
+
+def diagnostic_status(name: str, hardware_id: str, level: bytes, message: str,
+                      values: dict) -> DiagnosticStatus:
+    def text(value):
+        return f"{value:.6g}" if isinstance(value, float) else str(value)
+    return DiagnosticStatus(name=name, hardware_id=hardware_id, level=level, message=message,
+                            values=[KeyValue(key=k, value=text(v)) for k, v in values.items()])
+
+
+def write_report(path: str, report: dict) -> None:
+    """The node's end-of-run figures as JSON (with its CPU seconds), for the main command's
+    summary and the benchmark."""
+    if path:
+        wall = time.monotonic() - _PROCESS_START
+        report = dict(report, cpu_seconds=time.process_time(), wall_seconds=wall,
+                      cpu_percent=100.0 * time.process_time() / wall)
+        Path(path).write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")

@@ -1,0 +1,239 @@
+"""The PD + SVM controller (16) as a ROS 2 node: one command per state, stamped like the state.
+
+All control parameters are live. A set of new values is validated as a whole by building a new
+PDSVMController (and loading the model file if it changed); only if that succeeds is the
+controller swapped — inside the executor, so between two samples, never during one.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from svm_friction_ros.control import COMPENSATION_INPUTS, PDSVMController
+from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, check_positive,
+                                           declare_loop_parameters, describe, diagnostic_status,
+                                           joint_state, loop_qos, run_node, stamp_ns, stamp_seconds,
+                                           write_report)
+from svm_friction_ros.reference import SineReference, VelocityStaircase
+from svm_friction_ros.svr import SplineSVR
+
+COMPENSATIONS = ("none", "svm")
+REFERENCE_TYPES = ("sine", "staircase")
+BAD_STATE_KINDS = ("wrong_length", "non_finite", "out_of_order", "non_finite_torque")
+# name: (default, description) of every live parameter; checked together in _build_controller.
+LIVE_PARAMETERS = {
+    "kp": (5.0, "proportional gain kp of (16) [N·m/rad], > 0"),
+    "kd": (1.0, "derivative gain kd of (16) [N·m·s/rad], > 0"),
+    "compensation": ("none", "friction compensation f̂: none (PD alone) or svm"),
+    "compensation_input": ("measured", "velocity fed to f̂: measured ẋ as in (16), or desired ẋ_d"),
+    "model_path": ("", "SVR model file (SplineSVR.save) used when compensation is svm"),
+    "reference.type": ("sine", "x_d(t): sine, or a velocity staircase for friction identification"),
+    "reference.amplitude": (1.0, "sine amplitude [rad]"),
+    "reference.frequency": (1.0, "sine angular frequency [rad/s], > 0"),
+    "reference.offset": (0.0, "sine offset / staircase start position [rad]"),
+    "reference.levels": ([0.02, 0.05, 0.1, 0.2, 0.5, 1.0], "staircase plateau speeds [rad/s]"),
+    "reference.dwell": (2.0, "staircase plateau length [s], > 0"),
+    "reference.transition": (0.5, "staircase blend length [s], > 0"),
+    "torque_limit": (math.inf, "clip |u| to this [N·m], > 0 (inf: no limit)"),
+    "stale_state_timeout": (0.1, "report the plant as gone after this long without a state [s], > 0"),
+}
+CHOICES = {"compensation": COMPENSATIONS, "compensation_input": COMPENSATION_INPUTS,
+           "reference.type": REFERENCE_TYPES}
+
+
+class ControllerNode(Node):
+    """ROS shell of a PDSVMController: /servo/state → law (16) → /servo/command."""
+
+    def __init__(self):
+        super().__init__("controller_node")
+        for name, (default, text) in LIVE_PARAMETERS.items():
+            self.declare_parameter(name, default, describe(text, choices=CHOICES.get(name, ())))
+        self.options = declare_loop_parameters(self)
+
+        self._model = None
+        self._model_path = None
+        self._controller, self._stale_timeout_ns = self._build_controller(self._live_values())
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        qos = loop_qos(self.options.reliability)
+        self._command_pub = self.create_publisher(JointState, "/servo/command", qos)
+        self._reference_pub = self.create_publisher(JointState, "/controller/reference", qos)
+        self._error_pub = self.create_publisher(JointState, "/controller/error", qos)
+        self._estimate_pub = self.create_publisher(JointState, "/controller/friction_estimate", qos)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(JointState, "/servo/state", self._on_state, qos)
+        self._command_msg = joint_state("effort")
+        self._reference_msg = joint_state("position", "velocity", "effort")
+        self._error_msg = joint_state("position", "velocity")
+        self._estimate_msg = joint_state("velocity", "effort")
+
+        self._last_stamp_ns: int | None = None
+        self._last_state_received_ns: int | None = None
+        self._stale = False
+        self.bad_states = dict.fromkeys(BAD_STATE_KINDS, 0)
+        self.commands_published = 0
+        self._squared_error_sum = 0.0
+        self._max_abs_error = 0.0
+        self._compute_time = MicrosecondHistogram()
+        steady = Clock(clock_type=ClockType.STEADY_TIME)  # the plant being gone is a wall-time fact
+        self.create_timer(0.01, self._watch_state, clock=steady)
+        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+
+    # --- parameters --------------------------------------------------------------------------
+
+    def _live_values(self) -> dict:
+        return {name: self.get_parameter(name).value for name in LIVE_PARAMETERS}
+
+    def _build_controller(self, values: dict) -> tuple[PDSVMController, int]:
+        """A controller for `values`, or ValueError saying which value is wrong and why."""
+        for name, choices in CHOICES.items():
+            check_choice(name, values[name], choices)
+        if values["reference.type"] == "sine":
+            reference = SineReference(values["reference.amplitude"], values["reference.frequency"],
+                                      values["reference.offset"])
+        else:
+            reference = VelocityStaircase(values["reference.levels"], values["reference.dwell"],
+                                          values["reference.transition"], values["reference.offset"])
+        estimator = self._load_model(values["model_path"]) if values["compensation"] == "svm" else None
+        controller = PDSVMController(values["kp"], values["kd"], reference, estimator,
+                                     values["compensation_input"], values["torque_limit"])
+        stale_timeout = check_positive("stale_state_timeout", values["stale_state_timeout"])
+        return controller, round(stale_timeout * 1e9)
+
+    def _load_model(self, path: str):
+        """The SVR of `path`, loaded once per path; ModelFileError (a ValueError) names the file."""
+        if not path:
+            raise ValueError("compensation svm needs a model_path")
+        if path != self._model_path:
+            self._model = SplineSVR.load(path)
+            self._model_path = path
+        return self._model
+
+    def _on_set_parameters(self, parameters) -> SetParametersResult:
+        values = self._live_values()
+        values.update({p.name: p.value for p in parameters if p.name in LIVE_PARAMETERS})
+        model, model_path = self._model, self._model_path
+        try:
+            controller, stale_timeout_ns = self._build_controller(values)
+        except (ValueError, TypeError, OSError) as error:
+            self._model, self._model_path = model, model_path  # a failed load keeps the current model
+            reason = str(error)
+            self.get_logger().warn(f"parameters rejected: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+        self._controller, self._stale_timeout_ns = controller, stale_timeout_ns
+        changed = ", ".join(f"{p.name}={p.value}" for p in parameters)
+        self.get_logger().info(f"parameters set: {changed}")
+        return SetParametersResult(successful=True)
+
+    # --- one sample ---------------------------------------------------------------------------
+
+    def _on_state(self, msg: JointState) -> None:
+        received_ns = time.monotonic_ns()
+        stamp = stamp_ns(msg.header.stamp)
+        if len(msg.position) != 1 or len(msg.velocity) != 1:
+            return self._reject_state("wrong_length", stamp, f"{len(msg.position)} positions and "
+                                      f"{len(msg.velocity)} velocities, expected one each")
+        position, velocity = msg.position[0], msg.velocity[0]
+        if not (math.isfinite(position) and math.isfinite(velocity)):
+            return self._reject_state("non_finite", stamp, f"position {position}, velocity {velocity}")
+        if self._last_stamp_ns is not None and stamp <= self._last_stamp_ns:
+            return self._reject_state("out_of_order", stamp, f"not after the last answered state "
+                                      f"{self._last_stamp_ns * 1e-9:.6f} s")
+        out = self._controller.command(stamp_seconds(msg.header.stamp), position, velocity)
+        if not math.isfinite(out.torque):
+            return self._reject_state("non_finite_torque", stamp, f"the law gave {out.torque}")
+        command = self._command_msg
+        command.header.stamp = msg.header.stamp
+        command.effort[0] = out.torque
+        self._command_pub.publish(command)
+        self._compute_time.add(time.monotonic_ns() - received_ns)
+        self._publish_analysis(msg.header.stamp, out)
+        self.commands_published += 1
+        self._squared_error_sum += out.position_error * out.position_error
+        self._max_abs_error = max(self._max_abs_error, abs(out.position_error))
+        self._last_stamp_ns = stamp
+        self._last_state_received_ns = received_ns
+        if self._stale:
+            self._stale = False
+            self.get_logger().info("state is back, control resumed")
+
+    def _publish_analysis(self, stamp, out) -> None:
+        """What the analysis needs, after the command so it does not delay the loop."""
+        reference, error, estimate = self._reference_msg, self._error_msg, self._estimate_msg
+        reference.header.stamp = error.header.stamp = estimate.header.stamp = stamp
+        reference.position[0] = out.reference_position
+        reference.velocity[0] = out.reference_velocity
+        reference.effort[0] = out.reference_acceleration
+        error.position[0] = out.position_error
+        error.velocity[0] = out.velocity_error
+        estimate.velocity[0] = out.compensation_velocity
+        estimate.effort[0] = out.friction_estimate
+        self._reference_pub.publish(reference)
+        self._error_pub.publish(error)
+        self._estimate_pub.publish(estimate)
+
+    def _reject_state(self, kind: str, stamp: int, detail: str) -> None:
+        self.bad_states[kind] += 1
+        self.get_logger().warn(f"state at {stamp * 1e-9:.6f} s ignored ({kind}): {detail}",
+                               throttle_duration_sec=1.0)
+
+    def _watch_state(self) -> None:
+        """No state for stale_state_timeout: the plant is gone. Say so once; commands have
+        stopped with the states, and a restarted plant (stamps from 0 again) is accepted."""
+        last = self._last_state_received_ns
+        if self._stale or last is None or time.monotonic_ns() - last <= self._stale_timeout_ns:
+            return
+        self._stale = True
+        self._last_stamp_ns = None
+        self.get_logger().error(f"no state for {self._stale_timeout_ns * 1e-9:.3f} s: plant gone, "
+                                "not publishing commands")
+
+    # --- reporting ----------------------------------------------------------------------------
+
+    def figures(self) -> dict:
+        n = self.commands_published
+        figures = {"commands_published": n,
+                   "rms_position_error": math.sqrt(self._squared_error_sum / n) if n else math.nan,
+                   "max_abs_position_error": self._max_abs_error,
+                   "state": "stale" if self._stale else ("waiting" if self._last_state_received_ns is None
+                                                         else "ok")}
+        figures.update({f"bad_states_{kind}": count for kind, count in self.bad_states.items()})
+        figures.update(self._compute_time.summary("compute"))
+        return figures
+
+    def _publish_diagnostics(self) -> None:
+        figures = self.figures()
+        figures.update({"kp": self._controller.kp, "kd": self._controller.kd,
+                        "compensation": "svm" if self._controller.estimator is not None else "none",
+                        "model_path": self._model_path or ""})
+        if self._stale:
+            level, message = DiagnosticStatus.ERROR, "stale state: plant gone, commands stopped"
+        elif self._last_state_received_ns is None:
+            level, message = DiagnosticStatus.WARN, "waiting for state"
+        elif any(self.bad_states.values()):
+            level, message = DiagnosticStatus.WARN, "bad states ignored"
+        else:
+            level, message = DiagnosticStatus.OK, "tracking"
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [diagnostic_status("controller_node: control", "servo", level, message, figures)]
+        self._diagnostics_pub.publish(array)
+
+    def stop(self) -> None:
+        report = self.figures()
+        report["node"] = "controller_node"
+        write_report(self.options.report_file, report)
+
+
+def main(args=None):
+    run_node(ControllerNode, args)
+
+
+if __name__ == "__main__":
+    main()

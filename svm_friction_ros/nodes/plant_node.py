@@ -1,0 +1,412 @@
+"""The emulated servo hardware: a ServoPlant sampled at 1 kHz, talking over ROS 2.
+
+realtime — a wall-clock sample clock, like a real amplifier: at each deadline the plant
+integrates the interval that just ended with the latest command (fresh if it answered the state
+published at the interval's start, otherwise the one held from before), then publishes the new
+state. A watchdog zeroes the torque when commands stop.
+
+lockstep — sample k+1 is integrated only when the command answering sample k has arrived (or a
+timeout applies zero torque), and /clock carries the sample time: deterministic, so a run equals
+`simulation.simulate` of the same configuration.
+
+Every message of sample k is stamped with the sample time k·T since the plant started.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import NamedTuple
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.node import Node
+from rclpy.task import Future
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from svm_friction_ros.friction import friction_from_parameters
+from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, declare_loop_parameters,
+                                           describe, diagnostic_status, joint_state, loop_qos,
+                                           reduce_timer_slack, run_node, sample_stamp, stamp_ns,
+                                           write_report)
+from svm_friction_ros.plant import HardwareOptions, ServoPlant
+
+SYSTEMS = ("lugre", "lugre_nominal", "stribeck")
+CLOCK_MODES = ("realtime", "lockstep")
+REALTIME_LOOPS = ("deadline_thread", "ros_timer")
+DEFAULT_MASS = {"lugre": 0.0022, "lugre_nominal": 0.0022, "stribeck": 0.0026}
+
+
+class ReceivedCommand(NamedTuple):
+    index: int          # the sample whose state this command answers
+    torque: float       # 0.0 for a non-finite command
+    received_ns: int    # time.monotonic_ns() on arrival
+
+
+class LoopStatistics:
+    """Per-sample loop figures for a one-second window and for the whole run, thread-safe
+    (the sample clock and the command callback run on different threads). Histograms, not
+    sample lists, so memory stays constant over long runs."""
+
+    COUNTERS = ("samples", "commanded", "fresh", "bad_commands", "watchdog_samples",
+                "lockstep_timeouts")
+    HISTOGRAMS = ("period", "jitter", "round_trip")
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._window = self._new_window()
+        self.total = self._new_window()
+        self.published = 0
+        self.max_command_age_samples = 0
+
+    @classmethod
+    def _new_window(cls) -> dict:
+        window = dict.fromkeys(cls.COUNTERS, 0)
+        window.update({name: MicrosecondHistogram() for name in cls.HISTOGRAMS})
+        return window
+
+    def sample(self, period_ns: int | None, target_ns: int, commanded: bool, fresh: bool,
+               watchdog: bool, command_age: int) -> None:
+        """One integrated interval; `commanded`: a command had arrived at all by then."""
+        with self._lock:
+            window = self._window
+            window["samples"] += 1
+            window["commanded"] += commanded
+            window["fresh"] += fresh
+            window["watchdog_samples"] += watchdog
+            if period_ns is not None:
+                window["period"].add(period_ns)
+                window["jitter"].add(abs(period_ns - target_ns))
+            self.max_command_age_samples = max(self.max_command_age_samples, command_age)
+
+    def count(self, name: str) -> None:
+        with self._lock:
+            self._window[name] += 1
+
+    def round_trip(self, duration_ns: int) -> None:
+        with self._lock:
+            self._window["round_trip"].add(duration_ns)
+
+    def roll_window(self) -> dict:
+        """Close the current window: add it to the run totals and return it."""
+        with self._lock:
+            window, self._window = self._window, self._new_window()
+            for name in self.COUNTERS:
+                self.total[name] += window[name]
+            for name in self.HISTOGRAMS:
+                window[name].merge_into(self.total[name])
+        return window
+
+    @staticmethod
+    def rates(window: dict, seconds: float) -> dict:
+        """Rate, fresh fraction and timing percentiles of a window (or of the run's totals)."""
+        commanded = window["commanded"]
+        figures = {"achieved_rate_hz": window["samples"] / seconds if seconds > 0 else math.nan,
+                   "fresh_command_fraction": window["fresh"] / commanded if commanded else math.nan}
+        figures.update(window["jitter"].summary("period_jitter"))
+        figures["period_max_us"] = window["period"].maximum_us if window["period"].count else math.nan
+        figures.update(window["round_trip"].summary("round_trip"))
+        return figures
+
+    def counters(self) -> dict:
+        """Run totals up to the last closed window."""
+        counters = {name: self.total[name] for name in self.COUNTERS}
+        counters.update(published=self.published, max_command_age_samples=self.max_command_age_samples)
+        return counters
+
+
+class PlantNode(Node):
+    """ROS shell of a ServoPlant: parameters → plant, sample clock → /servo/state."""
+
+    def __init__(self):
+        super().__init__("plant_node")
+        self._declare_parameters()
+        p = self._value
+        self.clock_mode = p("clock_mode")
+        self._period_ns = round(p("sample_period") * 1e9)
+        self._plant = self._build_plant()
+        self._last_sample = round(p("duration") / p("sample_period")) if p("duration") > 0 else None
+        self.finished = Future()
+
+        qos = loop_qos(self.options.reliability)
+        self._state_pub = self.create_publisher(JointState, "/servo/state", qos)
+        self._friction_pub = self.create_publisher(JointState, "/servo/friction", qos)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._clock_pub = (self.create_publisher(Clock, "/clock", 10)
+                           if self.clock_mode == "lockstep" else None)
+        self._command_sub = self.create_subscription(JointState, "/servo/command", self._on_command, qos)
+        self._state_msg = joint_state("position", "velocity", "effort")
+        self._friction_msg = joint_state("velocity", "effort")
+
+        self.stats = LoopStatistics()
+        self._latest: ReceivedCommand | None = None
+        self._watchdog_tripped = False
+        self._start_ns = 0
+        self._window_start_ns = time.monotonic_ns()
+        self._running = True
+        self._loop_thread = None
+        self._cache_timeouts()
+        self.add_post_set_parameters_callback(lambda _parameters: self._cache_timeouts())
+        self.create_timer(1.0, self._publish_diagnostics)
+
+        if self.clock_mode == "lockstep":
+            self._awaiting_since_ns = None
+            self._lockstep_timer = self.create_timer(0.005, self._lockstep_tick)
+            self.get_logger().info("lockstep: waiting for a controller on /servo/command")
+        else:
+            self._start_realtime(p("realtime_loop"))
+
+    # --- parameters --------------------------------------------------------------------------
+
+    def _value(self, name: str):
+        return self.get_parameter(name).value
+
+    def _declare_parameters(self) -> None:
+        system = self.declare_parameter(
+            "system", "lugre", describe("friction law: LuGre (Table 1 columns or nominal) or set-valued "
+                                        "Stribeck (Table 2)",
+                                        read_only=True, choices=SYSTEMS)).value
+        check_choice("system", system, SYSTEMS)
+        self.declare_parameter("mass", DEFAULT_MASS[system],
+                               describe("inertia m of (1) [kg·m²]", low=1e-6, high=1e3, read_only=True))
+        for name, default in friction_from_parameters(system).as_parameters().items():
+            self.declare_parameter(f"friction.{name}", default,
+                                   describe(f"{name} of the {system} friction law (_pos: column ẋ > 0, "
+                                            "_neg: ẋ < 0)", read_only=True))
+        read_only = [
+            ("hardware.torque_limit", math.inf, "amplifier saturation [N·m] (inf: none)"),
+            ("hardware.encoder_resolution", 0.0, "rad per encoder count (0: ideal sensor)"),
+            ("hardware.velocity_from_encoder", False, "velocity by differencing encoder counts"),
+            ("hardware.position_noise", 0.0, "std of additive position noise [rad]"),
+            ("hardware.velocity_noise", 0.0, "std of additive velocity noise [rad/s]"),
+            ("hardware.seed", 0, "seed of the sensor noise"),
+        ]
+        for name, default, text in read_only:
+            self.declare_parameter(name, default, describe(text, read_only=True))
+        self.declare_parameter("clock_mode", "realtime",
+                               describe("realtime (wall clock) or lockstep (waits for each command)",
+                                        read_only=True, choices=CLOCK_MODES))
+        self.declare_parameter("sample_period", 0.001,
+                               describe("T [s]", low=1e-4, high=0.1, read_only=True))
+        self.declare_parameter("watchdog_timeout", 0.02,
+                               describe("realtime: zero torque after this long without a command [s]",
+                                        low=0.002, high=10.0))
+        self.declare_parameter("lockstep_command_timeout", 1.0,
+                               describe("lockstep: zero torque if no command after this long [s]",
+                                        low=0.001, high=60.0))
+        self.declare_parameter("duration", 0.0,
+                               describe("stop after this much sample time [s] (0: run until stopped)",
+                                        low=0.0, high=1e6, read_only=True))
+        self.declare_parameter("realtime_loop", "deadline_thread",
+                               describe("sample clock: a thread sleeping to absolute deadlines, or a "
+                                        "rclpy timer (the naive baseline)", read_only=True,
+                                        choices=REALTIME_LOOPS))
+        for name, choices in (("clock_mode", CLOCK_MODES), ("realtime_loop", REALTIME_LOOPS)):
+            check_choice(name, self._value(name), choices)
+        self.options = declare_loop_parameters(self)
+
+    def _build_plant(self) -> ServoPlant:
+        p = self._value
+        system = p("system")
+        overrides = {name: p(f"friction.{name}") for name in friction_from_parameters(system).as_parameters()}
+        hardware = HardwareOptions(torque_limit=p("hardware.torque_limit"),
+                                   encoder_resolution=p("hardware.encoder_resolution"),
+                                   velocity_from_encoder=p("hardware.velocity_from_encoder"),
+                                   position_noise=p("hardware.position_noise"),
+                                   velocity_noise=p("hardware.velocity_noise"),
+                                   seed=p("hardware.seed"))
+        return ServoPlant(p("mass"), friction_from_parameters(system, overrides),
+                          sample_period=p("sample_period"), hardware=hardware)
+
+    def _cache_timeouts(self) -> None:
+        """The live parameters, read once per change instead of once per sample. Their ranges
+        (which also refuse NaN) and the read-only flags are enforced by the descriptors."""
+        self._watchdog_ns = self._value("watchdog_timeout") * 1e9
+        self._lockstep_timeout_ns = self._value("lockstep_command_timeout") * 1e9
+
+    # --- one sample ---------------------------------------------------------------------------
+
+    def _publish_sample(self, applied_torque: float) -> None:
+        """State first (the controller waits for it), then the friction truth, then /clock."""
+        plant = self._plant
+        stamp = sample_stamp(plant.sample_index, self._period_ns)
+        position, velocity = plant.measure()
+        msg = self._state_msg
+        msg.header.stamp = stamp
+        msg.position[0] = position
+        msg.velocity[0] = velocity
+        msg.effort[0] = applied_torque
+        self._state_pub.publish(msg)
+        friction = self._friction_msg
+        friction.header.stamp = stamp
+        friction.velocity[0] = plant.velocity
+        friction.effort[0] = plant.friction_force
+        self._friction_pub.publish(friction)
+        if self._clock_pub is not None:
+            self._clock_pub.publish(Clock(clock=stamp))
+        self.stats.published += 1
+        if self._last_sample is not None and plant.sample_index >= self._last_sample:
+            self._finish(f"duration reached after {plant.sample_index} samples")
+
+    def _on_command(self, msg: JointState) -> None:
+        received_ns = time.monotonic_ns()
+        index = stamp_ns(msg.header.stamp) // self._period_ns
+        torque = msg.effort[0] if len(msg.effort) == 1 else math.nan
+        if not math.isfinite(torque):
+            self.stats.count("bad_commands")
+            self.get_logger().warn(f"command for sample {index} is not one finite torque "
+                                   f"({list(msg.effort)}): applying zero torque",
+                                   throttle_duration_sec=1.0)
+            torque = 0.0
+        command = ReceivedCommand(index, torque, received_ns)
+        self._latest = command
+        if self.clock_mode == "lockstep":
+            if index == self._plant.sample_index and self._awaiting_since_ns is not None:
+                self._lockstep_step(torque)
+            return
+        deadline_ns = self._start_ns + index * self._period_ns
+        if 0 <= index <= self._plant.sample_index:
+            self.stats.round_trip(received_ns - deadline_ns)
+
+    # --- realtime -----------------------------------------------------------------------------
+
+    def _start_realtime(self, loop: str) -> None:
+        self._start_ns = time.monotonic_ns()
+        self._publish_sample(0.0)
+        if loop == "ros_timer":
+            self._last_tick_ns = self._start_ns
+            self._timer = self.create_timer(self._period_ns * 1e-9, self._timer_tick)
+        else:
+            self._loop_thread = threading.Thread(target=self._deadline_loop, name="sample_clock",
+                                                 daemon=True)
+            self._loop_thread.start()
+
+    def _deadline_loop(self) -> None:
+        """Sleep to each absolute deadline t0 + k·T (no drift), then run sample k; a late
+        sample runs at once, so the sample time stays locked to the wall clock."""
+        reduce_timer_slack()
+        previous_ns = self._start_ns
+        while self._running and rclpy.ok(context=self.context):
+            deadline_ns = self._start_ns + (self._plant.sample_index + 1) * self._period_ns
+            remaining_ns = deadline_ns - time.monotonic_ns()
+            if remaining_ns > 0:
+                time.sleep(remaining_ns * 1e-9)
+            now_ns = time.monotonic_ns()
+            try:
+                self._realtime_sample(now_ns, now_ns - previous_ns)
+            except Exception:
+                if rclpy.ok(context=self.context):
+                    raise
+                return  # SIGINT shut the context down between our check and the publish
+            previous_ns = now_ns
+
+    def _timer_tick(self) -> None:
+        now_ns = time.monotonic_ns()
+        self._realtime_sample(now_ns, now_ns - self._last_tick_ns)
+        self._last_tick_ns = now_ns
+
+    def _realtime_sample(self, now_ns: int, period_ns: int) -> None:
+        """Integrate the interval that just ended with the held command, publish the new state."""
+        if not self._running:
+            return
+        plant = self._plant
+        command = self._latest
+        fresh = command is not None and command.index == plant.sample_index
+        silent = command is None or now_ns - command.received_ns > self._watchdog_ns
+        self._update_watchdog(silent and command is not None)
+        torque = 0.0 if silent else command.torque
+        age = 0 if silent else plant.sample_index + 1 - command.index
+        self.stats.sample(period_ns if plant.sample_index > 0 else None, self._period_ns,
+                          command is not None, fresh, silent and command is not None, age)
+        self._publish_sample(plant.step(torque))
+
+    def _update_watchdog(self, tripped: bool) -> None:
+        if tripped and not self._watchdog_tripped:
+            self.get_logger().error(f"watchdog: no command for {self._value('watchdog_timeout'):.3f} s, "
+                                    "torque set to zero")
+        elif self._watchdog_tripped and not tripped:
+            self.get_logger().info("watchdog: commands are back, control resumed")
+        self._watchdog_tripped = tripped
+
+    # --- lockstep ---------------------------------------------------------------------------
+
+    def _lockstep_tick(self) -> None:
+        """Publish sample 0 once a controller is connected; afterwards enforce the timeout."""
+        if not self._running:
+            return
+        now_ns = time.monotonic_ns()
+        if self._awaiting_since_ns is None:
+            if self._state_pub.get_subscription_count() and self._command_sub.get_publisher_count():
+                self.get_logger().info("lockstep: controller connected, starting")
+                self._start_ns = now_ns
+                self._awaiting_since_ns = now_ns
+                self._publish_sample(0.0)
+            return
+        if now_ns - self._awaiting_since_ns > self._lockstep_timeout_ns:
+            self.stats.count("lockstep_timeouts")
+            self.get_logger().warn(f"lockstep: no command for sample {self._plant.sample_index} within "
+                                   f"{self._value('lockstep_command_timeout')} s, applying zero torque",
+                                   throttle_duration_sec=1.0)
+            self._lockstep_step(0.0, answered=False)
+
+    def _lockstep_step(self, torque: float, answered: bool = True) -> None:
+        self.stats.sample(None, self._period_ns, True, answered, False, 1)
+        self._awaiting_since_ns = time.monotonic_ns()
+        self._publish_sample(self._plant.step(torque))
+
+    # --- reporting and shutdown ---------------------------------------------------------------
+
+    def _publish_diagnostics(self) -> None:
+        now_ns = time.monotonic_ns()
+        seconds = (now_ns - self._window_start_ns) * 1e-9
+        self._window_start_ns = now_ns
+        window = self.stats.roll_window()
+        figures = LoopStatistics.rates(window, seconds)      # the last second
+        figures.update(self.stats.counters())                 # since the start
+        figures.update(clock_mode=self.clock_mode, sample=self._plant.sample_index,
+                       watchdog="tripped" if self._watchdog_tripped else "ok",
+                       run_fresh_command_fraction=self.run_figures()["fresh_command_fraction"])
+        level, message = DiagnosticStatus.OK, "running"
+        if self._watchdog_tripped:
+            level, message = DiagnosticStatus.ERROR, "watchdog: no commands, torque zeroed"
+        elif self._latest is None:
+            level, message = DiagnosticStatus.WARN, "waiting for commands"
+        elif window["bad_commands"] or window["lockstep_timeouts"]:
+            level, message = DiagnosticStatus.WARN, "bad or missing commands"
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [diagnostic_status("plant_node: loop", "servo", level, message, figures)]
+        self._diagnostics_pub.publish(array)
+
+    def run_figures(self) -> dict:
+        """The whole run's rates and percentiles; the rate is against the wall clock."""
+        elapsed = (time.monotonic_ns() - self._start_ns) * 1e-9 if self._start_ns else 0.0
+        return LoopStatistics.rates(self.stats.total, elapsed)
+
+    def _finish(self, reason: str) -> None:
+        if self._running:
+            self._running = False
+            self.get_logger().info(reason)
+            self.finished.set_result(reason)
+
+    def stop(self) -> None:
+        """Stop the sample clock and write the run's figures (after the last window rolled)."""
+        self._running = False
+        if self._loop_thread is not None:
+            self._loop_thread.join(timeout=1.0)
+        self.stats.roll_window()
+        report = self.run_figures()
+        report.update(self.stats.counters())
+        report.update(node="plant_node", clock_mode=self.clock_mode,
+                      samples_integrated=self._plant.sample_index,
+                      position=self._plant.position, velocity=self._plant.velocity)
+        write_report(self.options.report_file, report)
+
+
+def main(args=None):
+    run_node(PlantNode, args)
+
+
+if __name__ == "__main__":
+    main()
