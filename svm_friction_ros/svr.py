@@ -46,7 +46,9 @@ import time
 from bisect import bisect_right
 from pathlib import Path
 
+import clarabel
 import numpy as np
+import osqp
 import scipy.sparse as sp
 
 __all__ = ["spline_kernel", "SplineSVR", "ModelFileError", "FORMAT_NAME", "FORMAT_VERSION"]
@@ -123,7 +125,6 @@ def _qp(P, q, A, lo, up, backend, tol, max_iter):
     P = sp.triu(sp.csc_matrix(P)).tocsc()
     A = sp.csc_matrix(A)
     if backend == "osqp":
-        import osqp
         solver = osqp.OSQP()
         solver.setup(P, q, A, lo, up, eps_abs=tol, eps_rel=tol, polishing=True, verbose=False,
                      max_iter=max_iter, scaled_termination=False)
@@ -134,7 +135,6 @@ def _qp(P, q, A, lo, up, backend, tol, max_iter):
                     n_iter=int(r.info.iter), ok=ok, exact=status == "solved",
                     obj=float(r.info.obj_val))
     if backend == "clarabel":
-        import clarabel
         A = A.tocsr()
         eq = np.isfinite(lo) & np.isfinite(up) & (lo == up)
         has_up = np.isfinite(up) & ~eq
@@ -153,6 +153,10 @@ def _qp(P, q, A, lo, up, backend, tol, max_iter):
         st.tol_gap_rel = tol
         st.tol_feas = tol
         st.max_iter = max_iter
+        # Clarabel's default iterative refinement is kept: on the sparse primal (20,000 samples)
+        # it costs 2.6 s CPU against 1.4 s without, but without it the multipliers — and so
+        # dual_coef_, b̄ of (13) and the form (14) — are 15x less accurate (|b − b̄| 9e-4) for
+        # the same optimum; a looser refinement (reltol 1e-10) already loses digits at 300.
         sol = clarabel.DefaultSolver(P, q, Ac, bc, cones, st).solve()
         z = np.asarray(sol.z, float)
         y = np.zeros(A.shape[0])
@@ -222,12 +226,13 @@ def _solve_sparse(knots, inv, y, C, eps, backend, tol, max_iter):
     x, yd = r["x"], r["y"]
     alpha = np.maximum(yd[base:base + n], 0.0)          # multiplier of row A (upper side active)
     alpha_star = np.maximum(-yd[base + n:base + 2 * n], 0.0)
-    g = np.concatenate([[0.0], x[ig]])
-    dg = np.concatenate([[0.0], x[idg]])
     t = np.maximum(x[it], 0.0)
     objective = 0.5 * (x[1] ** 2 + np.sum(x[ie1] ** 2) + np.sum(x[ie2] ** 2)) + C * np.sum(t)
+    g = np.concatenate([[0.0], x[ig]])
+    dg = np.concatenate([[0.0], x[idg]])
     return dict(b=float(x[0]), w1=float(x[1]), g=g, dg=dg, alpha=alpha, alpha_star=alpha_star,
-                objective=float(objective), **{k_: r[k_] for k_ in ("status", "n_iter", "ok", "exact")})
+                objective=float(objective),
+                **{k_: r[k_] for k_ in ("status", "n_iter", "ok", "exact")})
 
 
 def _solve_dense(z, y, C, eps, backend, tol, max_iter):
@@ -287,7 +292,7 @@ class SplineSVR:
     knot_values_ / knot_slopes_ (f and f' at the knots), support_ (sample indices),
     support_vectors_ (velocities), dual_coef_ (α* − α of the support vectors), objective_
     (primal (9) value ½‖w‖² + C·Σ(ξ + ξ*)), dual_objective_ (value of (11), = −objective_ at the
-    optimum), fit_time_ (s), n_iter_, status_, n_samples_, max_abs_residual_.
+    optimum), fit_time_ (s), n_iter_, status_ (the QP solver's), n_samples_, max_abs_residual_.
     """
 
     def __init__(self, C: float = 1e5, epsilon: float = 1e-4, offset: float | None = None,
