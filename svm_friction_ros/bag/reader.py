@@ -157,7 +157,7 @@ class BagReader:
             self.require_topics(*wanted)
         try:
             for _, channel, message in self._reader.iter_messages(
-                    topics=wanted, start_time=start_time, end_time=end_time, log_time_order=True):
+                    topics=wanted, starting_at=start_time, ending_before=end_time, log_time_order=True):
                 yield BagMessage(channel.topic, self._types[channel.id], message.log_time,
                                  message.publish_time, message.sequence, message.data)
         except DAMAGE_ERRORS as error:
