@@ -94,12 +94,12 @@ class ControllerNode(Node):
         """A controller for `values`, or ValueError saying which value is wrong and why."""
         for name, choices in CHOICES.items():
             check_choice(name, values[name], choices)
-        if values["reference.type"] == "sine":
-            reference = SineReference(values["reference.amplitude"], values["reference.frequency"],
-                                      values["reference.offset"])
-        else:
-            reference = VelocityStaircase(values["reference.levels"], values["reference.dwell"],
-                                          values["reference.transition"], values["reference.offset"])
+        # both references are built, so a bad value of the inactive one is refused too
+        sine = SineReference(values["reference.amplitude"], values["reference.frequency"],
+                             values["reference.offset"])
+        staircase = VelocityStaircase(values["reference.levels"], values["reference.dwell"],
+                                      values["reference.transition"], values["reference.offset"])
+        reference = sine if values["reference.type"] == "sine" else staircase
         estimator = self._load_model(values["model_path"]) if values["compensation"] == "svm" else None
         controller = PDSVMController(values["kp"], values["kd"], reference, estimator,
                                      values["compensation_input"], values["torque_limit"])
