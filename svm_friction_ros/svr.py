@@ -60,7 +60,7 @@ SOLVERS = ("sparse", "dense")
 BACKENDS = ("clarabel", "osqp")
 DEFAULT_BACKEND = {"sparse": "clarabel", "dense": "osqp"}
 DEFAULT_TOL = {"sparse": {"clarabel": 1e-9, "osqp": 1e-8},
-               "dense": {"clarabel": 1e-9, "osqp": 1e-6}}
+               "dense": {"clarabel": 1e-8, "osqp": 1e-6}}   # 1e-9: "InsufficientProgress"
 
 
 class ModelFileError(ValueError):
@@ -281,8 +281,8 @@ class SplineSVR:
         ``"dense"`` — the dense dual (11), O(l²) memory, a reference for up to ~1,000 samples.
     backend : QP solver, ``"clarabel"`` or ``"osqp"``; None = Clarabel for sparse, OSQP for dense.
     tol : solver tolerance (gap/feasibility for Clarabel, eps_abs = eps_rel for OSQP);
-        None = 1e-9 for Clarabel, 1e-8 for OSQP on the sparse form, 1e-6 for OSQP on the dense
-        dual (enough for its optimum to 1e-7 relative; its β, and so its function, stay rough).
+        None = 1e-9 (Clarabel) and 1e-8 (OSQP) on the sparse form; 1e-8 (Clarabel) and 1e-6
+        (OSQP) on the dense dual (enough for its optimum to 1e-7 relative; its β, and so its function, stay rough).
     max_iter : solver iteration limit; None = 200 (Clarabel) or 100,000 (OSQP).
 
     Learned attributes
@@ -359,6 +359,9 @@ class SplineSVR:
         if knots[0] > 0.0:
             knots = np.concatenate([[0.0], knots])
             inv = inv + 1
+        if len(knots) < 2:
+            raise ValueError("need at least two distinct velocities (or an offset that maps "
+                             "the one velocity above 0)")
 
         if self.solver == "sparse":
             r = _solve_sparse(knots, inv, y, C, eps, backend, tol, max_iter)

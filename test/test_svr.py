@@ -154,6 +154,8 @@ def test_module_dense_dual_and_sparse_osqp_agree_with_reference(data300, referen
     dense = SplineSVR(solver="dense").fit(*data300)          # OSQP, the design card's solver
     assert dense.solver_ == "dense/osqp"
     assert dense.objective_ == pytest.approx(ref_obj, rel=1e-6)
+    dense_ipm = SplineSVR(solver="dense", backend="clarabel").fit(*data300)
+    assert dense_ipm.objective_ == pytest.approx(ref_obj, rel=1e-6)
     sparse_osqp = SplineSVR(backend="osqp").fit(*data300)    # the other back end, kept and tested
     assert sparse_osqp.solver_ == "sparse/osqp"
     assert sparse_osqp.objective_ == pytest.approx(ref_obj, rel=1e-6)
@@ -266,6 +268,10 @@ def test_bad_inputs_and_unfitted():
         SplineSVR(C=-1).fit([0.0, 1.0], [1.0, 2.0])
     with pytest.raises(ValueError):
         SplineSVR(solver="magic").fit([0.0, 1.0], [1.0, 2.0])
+    with pytest.raises(ValueError, match="distinct"):
+        SplineSVR().fit([0.5, 0.5], [0.0, 1.0])
+    one = SplineSVR(offset=1.0).fit([0.5, 0.5], [0.0, 1.0])      # knot 0 plus one data knot
+    assert one.predict_one(0.5) == pytest.approx(0.5, abs=EPS + 1e-9)
     with pytest.raises(RuntimeError):
         SplineSVR().predict([0.0])
     m = SplineSVR().fit(np.linspace(-1, 1, 20).reshape(-1, 1), lugre_static(np.linspace(-1, 1, 20)))
