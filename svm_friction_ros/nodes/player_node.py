@@ -9,6 +9,7 @@ subscribers. When playback ends it waits for reliable subscribers to acknowledge
 """
 from __future__ import annotations
 
+import itertools
 import signal
 import sys
 import threading
@@ -80,11 +81,11 @@ class PlayerNode(Node):
         except (BagError, ValueError) as error:
             raise PlayerConfigError(str(error)) from None
         self._options = p
-        self._clock = PlaybackClock(p["rate"])
+        self._timeline = PlaybackClock(p["rate"])
         self._clock_period_ns = int(1e9 / p["clock_frequency"]) if p["clock_frequency"] > 0 else 0
         self._clock_publisher = (self.create_publisher(Clock, CLOCK_TOPIC, 10)
                                  if self._clock_period_ns else None)
-        self._publishers = {}
+        self._topic_publishers = {}
         for name, topic in sorted(self._bag.topics.items()):
             if not topic_filter(name) or (self._clock_publisher and name == CLOCK_TOPIC):
                 continue
@@ -93,14 +94,14 @@ class PlayerNode(Node):
             except LookupError as error:
                 self.get_logger().warning(f"not playing {name}: {error}")
                 continue
-            self._publishers[name] = self.create_publisher(
+            self._topic_publishers[name] = self.create_publisher(
                 msg_type, name, publisher_qos(topic.offered_qos_profiles, p["queue_depth"]))
-        if not self._publishers:
+        if not self._topic_publishers:
             raise PlayerConfigError(f"{self._bag.path}: no topic to play (bag has "
                                     f"{', '.join(sorted(self._bag.topics)) or 'none'})")
         self.published = 0
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.get_logger().info(f"playing {self._bag.path}: {', '.join(self._publishers)} at "
+        self.get_logger().info(f"playing {self._bag.path}: {', '.join(self._topic_publishers)} at "
                                f"rate {p['rate']}")
 
     def _declare_parameters(self) -> None:
@@ -123,7 +124,9 @@ class PlayerNode(Node):
                                            "time (0 = no clock)", **positive(0.0, 10000.0))),
             ("queue_depth", 1000, fixed("publisher history depth", integer_range=[
                 IntegerRange(from_value=1, to_value=1_000_000, step=1)])),
-            ("start_delay", 0.0, fixed("seconds to wait before playing", **positive(0.0, 3600.0))),
+            ("start_delay", 0.0, fixed("seconds to wait before playing (after the subscribers, if "
+                                        "waiting for them: lets new connections settle)",
+                                        **positive(0.0, 3600.0))),
             ("wait_for_subscribers", 0, fixed(
                 "before playing, wait until every played topic has this many subscribers",
                 integer_range=[IntegerRange(from_value=0, to_value=1000, step=1)])),
@@ -137,7 +140,7 @@ class PlayerNode(Node):
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         for parameter in parameters:
             if parameter.name == "rate":
-                self._clock.set_rate(float(parameter.value))
+                self._timeline.set_rate(float(parameter.value))
         return SetParametersResult(successful=True)
 
     def _wait(self, seconds: float) -> bool:
@@ -146,14 +149,14 @@ class PlayerNode(Node):
 
     def _wait_for_subscribers(self) -> bool:
         wanted = self._options["wait_for_subscribers"]
-        while any(p.get_subscription_count() < wanted for p in self._publishers.values()):
+        while any(p.get_subscription_count() < wanted for p in self._topic_publishers.values()):
             if not self._wait(0.02):
                 return False
         return True
 
     def play(self) -> None:
         """The playback loop: once, or until stopped when looping."""
-        if not (self._wait(self._options["start_delay"]) and self._wait_for_subscribers()):
+        if not (self._wait_for_subscribers() and self._wait(self._options["start_delay"])):
             return
         start = self._bag.start_time + int(self._options["start_offset"] * 1e9)
         while not self._stop.is_set():
@@ -162,21 +165,25 @@ class PlayerNode(Node):
                 break
 
     def _play_once(self, start: int) -> None:
-        self._clock.start(start)
         next_tick = start
-        for message in self._bag.messages(self._publishers, start_time=start):
+        messages = self._bag.messages(self._topic_publishers, start_time=start)
+        first = next(messages, None)
+        if first is None:
+            return
+        self._timeline.start(start)  # after the first chunk is read, so it does not delay the start
+        for message in itertools.chain([first], messages):
             while self._clock_period_ns and next_tick <= message.log_time:
-                if not self._wait(self._clock.seconds_until(next_tick)):
+                if not self._wait(self._timeline.seconds_until(next_tick)):
                     return
                 self._clock_publisher.publish(Clock(clock=_time_msg(next_tick)))
                 next_tick += self._clock_period_ns
-            if not self._wait(self._clock.seconds_until(message.log_time)):
+            if not self._wait(self._timeline.seconds_until(message.log_time)):
                 return
-            self._publishers[message.topic].publish(message.data)
+            self._topic_publishers[message.topic].publish(message.data)
             self.published += 1
 
     def wait_for_acknowledgements(self, timeout: float = 5.0) -> None:
-        for publisher in self._publishers.values():
+        for publisher in self._topic_publishers.values():
             publisher.wait_for_all_acked(Duration(seconds=timeout))
 
     def close(self) -> None:

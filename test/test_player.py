@@ -1,0 +1,138 @@
+"""player_node as a real process: a recorded stream comes back with its content and timing, and
+the rate, start offset, topic filter, looping and /clock options do what they say."""
+from __future__ import annotations
+
+import signal
+import time
+
+import numpy as np
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from ros_harness import wait_for
+from svm_friction_ros.bag import BagReader, BagWriter
+from svm_friction_ros.bag.metadata import qos_profile_record
+from test_recorder import (STARTUP, assert_values, final_output, published_count, start_publisher,
+                           start_recorder)
+
+TYPE = "sensor_msgs/msg/JointState"
+START_NS = 1_700_000_000_000_000_000
+RELIABLE = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def write_bag(bag_dir, count: int = 1000):
+    """/servo/state at 1 kHz with a 20 ms pause every 250 samples, /servo/friction every 10th."""
+    offered = [qos_profile_record("keep_last", 10, "reliable", "volatile")]
+    with BagWriter(bag_dir, chunk_size=8192) as writer:
+        state = writer.add_topic("/servo/state", TYPE, offered)
+        friction = writer.add_topic("/servo/friction", TYPE, offered)
+        for k in range(count):
+            log_time = START_NS + k * 1_000_000 + (k // 250) * 20_000_000
+            message = JointState(name=["joint"], position=[float(k)])
+            writer.write(state, log_time, serialize_message(message))
+            if k % 10 == 0:
+                writer.write(friction, log_time, serialize_message(message))
+    return bag_dir
+
+
+def collect_with_arrival(probe, msg_type, topic):
+    """[(reception time in ns, message)] of a topic, filled while the probe spins; the time is
+    the middleware's, so it measures the player, not the probe's own callback latency."""
+    received = []
+    probe.node.create_subscription(
+        msg_type, topic, lambda m, info: received.append((info["received_timestamp"], m)), RELIABLE)
+    return received
+
+
+def timing_errors_ms(arrivals_ns, bag_times_ns, rate: float = 1.0) -> np.ndarray:
+    """Arrival time minus due time (bag time / rate), after removing the constant start offset."""
+    arrivals = np.asarray(arrivals_ns, dtype=float)
+    due = (np.asarray(bag_times_ns, dtype=float) - bag_times_ns[0]) / rate
+    lateness = arrivals - arrivals[0] - due
+    return (lateness - np.median(lateness)) / 1e6
+
+
+def play(graph, bag, **params):
+    return graph.start("player_node", params={"bag": str(bag), "wait_for_subscribers": 1, **params})
+
+
+def test_recorded_stream_replays_with_its_content_and_timing(ros_graph, ros_probe, tmp_path):
+    bag = tmp_path / "recorded"
+    recorder = start_recorder(ros_graph, bag, include_regex="/servo/state")
+    publisher = start_publisher(ros_graph, "/servo/state:reliable", count=1500)
+    assert published_count(publisher) == 1500
+    time.sleep(0.3)
+    assert recorder.stop(signal.SIGINT) == 0
+    with BagReader(bag) as reader:
+        log_times = [m.log_time for m in reader.messages(["/servo/state"])]
+    assert len(log_times) == 1500
+
+    received = collect_with_arrival(ros_probe, JointState, "/servo/state")
+    player = play(ros_graph, bag, start_delay=0.3)  # new DDS connections settle first
+    ros_probe.spin_until(lambda: len(received) >= 1500, STARTUP + 10, "1500 replayed states")
+    wait_for(lambda: not player.alive(), 20.0, what="player to finish")
+    assert player.proc.returncode == 0
+    assert_values([("/servo/state", m) for _, m in received], "/servo/state", 1500)
+    errors = np.abs(timing_errors_ms([t for t, _ in received], log_times))
+    p50, p90, p99 = np.percentile(errors, [50, 90, 99])
+    span = (received[-1][0] - received[0][0]) / (log_times[-1] - log_times[0])
+    print(f"replay timing vs recording: |error| p50 {p50:.3f} ms, p90 {p90:.3f} ms, p99 {p99:.3f} ms, "
+          f"max {errors.max():.3f} ms; span ratio {span:.4f}")
+    # the median holds the recorded timing; the tail is scheduling stalls of a shared, loaded
+    # machine (the player then catches up), so only most messages are asked to be within 5 ms
+    assert p50 < 1.0 and np.mean(errors < 5.0) > 0.75 and abs(span - 1) < 0.02
+
+
+def test_rate_start_offset_and_topic_filter(ros_graph, ros_probe, tmp_path):
+    bag = write_bag(tmp_path / "bag")
+    with BagReader(bag) as reader:
+        expected = [(m.log_time, state.position[0]) for m, state in reader.decoded(["/servo/state"])
+                    if m.log_time >= START_NS + 500_000_000]
+    states = collect_with_arrival(ros_probe, JointState, "/servo/state")
+    friction = collect_with_arrival(ros_probe, JointState, "/servo/friction")
+    player = play(ros_graph, bag, rate=4.0, start_offset=0.5, include_regex="/servo/state")
+    wait_for(lambda: not player.alive(), STARTUP + 10, what="player to finish")
+    ros_probe.spin_until(lambda: len(states) >= len(expected), 5.0, "replayed states")
+    assert [m.position[0] for _, m in states] == [position for _, position in expected]
+    assert not friction
+    errors = np.abs(timing_errors_ms([t for t, _ in states], [t for t, _ in expected], rate=4.0))
+    print("rate 4 timing |error| p50, p99 (ms):", np.percentile(errors, [50, 99]))
+    assert np.percentile(errors, 50) < 1.0
+    span = (states[-1][0] - states[0][0]) / ((expected[-1][0] - expected[0][0]) / 4.0)
+    assert abs(span - 1) < 0.05
+
+
+def test_loop_and_clock_from_bag_time(ros_graph, ros_probe, tmp_path):
+    bag = write_bag(tmp_path / "bag", count=300)
+    states = collect_with_arrival(ros_probe, JointState, "/servo/state")
+    clock = collect_with_arrival(ros_probe, Clock, "/clock")
+    player = play(ros_graph, bag, loop=True, rate=2.0, clock_frequency=100.0,
+                  include_regex="/servo/state")
+    ros_probe.spin_until(lambda: len(states) > 700, STARTUP + 10, "more than two passes")
+    assert player.alive()
+    assert player.stop(signal.SIGINT) == 0
+    assert "published" in final_output(player)
+    positions = [m.position[0] for _, m in states]
+    restarts = [i for i in range(1, len(positions)) if positions[i] < positions[i - 1]]
+    assert len(restarts) >= 2 and all(positions[i] == 0.0 for i in restarts)
+    ticks = [c.clock.sec * 1_000_000_000 + c.clock.nanosec for _, c in clock]
+    first_pass = ticks[:ticks.index(max(ticks)) + 1]
+    assert first_pass[0] == START_NS
+    assert set(np.diff(first_pass)) == {10_000_000}  # 100 Hz of bag time
+    assert max(ticks) <= START_NS + 299 * 1_000_000 + 20_000_000
+
+
+def test_bad_bag_is_refused_naming_the_file(ros_graph, tmp_path):
+    bag = write_bag(tmp_path / "bag", count=50)
+    (bag / "bag_0.mcap").write_bytes((bag / "bag_0.mcap").read_bytes()[:200])
+    player = play(ros_graph, bag)
+    wait_for(lambda: not player.alive(), STARTUP, what="player to refuse the bag")
+    assert player.proc.returncode == 1
+    output = final_output(player)
+    assert f"{bag / 'bag_0.mcap'}: truncated" in output and "Traceback" not in output
+    missing = play(ros_graph, tmp_path / "nothing")
+    wait_for(lambda: not missing.alive(), STARTUP, what="player to refuse a missing bag")
+    assert missing.proc.returncode == 1 and "no such bag" in final_output(missing)
+
