@@ -141,6 +141,12 @@ class RosProbe:
             self.executor.spin_once(timeout_sec=0.01)
         raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {what}")
 
+    def spin_for(self, duration: float) -> None:
+        """Keep receiving for `duration` seconds (to show that something does *not* happen)."""
+        deadline = time.monotonic() + duration
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=min(0.01, max(deadline - time.monotonic(), 0.0)))
+
     def collect(self, msg_type, topic: str, qos=10) -> list:
         """Subscribe and append every received message to the returned list."""
         received: list = []

@@ -32,7 +32,7 @@ LIVE_PARAMETERS = {
     "kd": (1.0, "derivative gain kd of (16) [N·m·s/rad], > 0"),
     "compensation": ("none", "friction compensation f̂: none (PD alone) or svm"),
     "compensation_input": ("measured", "velocity fed to f̂: measured ẋ as in (16), or desired ẋ_d"),
-    "model_path": ("", "SVR model file (SplineSVR.save) used when compensation is svm"),
+    "model_path": ("", "SVR model file (SplineSVR.save), loaded when set, used when compensation is svm"),
     "reference.type": ("sine", "x_d(t): sine, or a velocity staircase for friction identification"),
     "reference.amplitude": (1.0, "sine amplitude [rad]"),
     "reference.frequency": (1.0, "sine angular frequency [rad/s], > 0"),
@@ -62,10 +62,11 @@ class ControllerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         qos = loop_qos(self.options.reliability)
-        self._command_pub = self.create_publisher(JointState, "/servo/command", qos)
-        self._reference_pub = self.create_publisher(JointState, "/controller/reference", qos)
-        self._error_pub = self.create_publisher(JointState, "/controller/error", qos)
-        self._estimate_pub = self.create_publisher(JointState, "/controller/friction_estimate", qos)
+        publisher_qos = loop_qos(self.options.reliability, publisher=True)
+        self._command_pub = self.create_publisher(JointState, "/servo/command", publisher_qos)
+        self._reference_pub = self.create_publisher(JointState, "/controller/reference", publisher_qos)
+        self._error_pub = self.create_publisher(JointState, "/controller/error", publisher_qos)
+        self._estimate_pub = self.create_publisher(JointState, "/controller/friction_estimate", publisher_qos)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(JointState, "/servo/state", self._on_state, qos)
         self._command_msg = joint_state("effort")
@@ -100,16 +101,18 @@ class ControllerNode(Node):
         staircase = VelocityStaircase(values["reference.levels"], values["reference.dwell"],
                                       values["reference.transition"], values["reference.offset"])
         reference = sine if values["reference.type"] == "sine" else staircase
-        estimator = self._load_model(values["model_path"]) if values["compensation"] == "svm" else None
+        model = self._load_model(values["model_path"]) if values["model_path"] else None
+        if values["compensation"] == "svm" and model is None:
+            raise ValueError("compensation svm needs a model_path")
+        estimator = model if values["compensation"] == "svm" else None
         controller = PDSVMController(values["kp"], values["kd"], reference, estimator,
                                      values["compensation_input"], values["torque_limit"])
         stale_timeout = check_positive("stale_state_timeout", values["stale_state_timeout"])
         return controller, round(stale_timeout * 1e9)
 
     def _load_model(self, path: str):
-        """The SVR of `path`, loaded once per path; ModelFileError (a ValueError) names the file."""
-        if not path:
-            raise ValueError("compensation svm needs a model_path")
+        """The SVR of `path`, loaded once per path (also while compensation is none, so a bad
+        file is refused when it is offered); ModelFileError (a ValueError) names the file."""
         if path != self._model_path:
             self._model = SplineSVR.load(path)
             self._model_path = path

@@ -36,6 +36,9 @@ SYSTEMS = ("lugre", "lugre_nominal", "stribeck")
 CLOCK_MODES = ("realtime", "lockstep")
 REALTIME_LOOPS = ("deadline_thread", "ros_timer")
 DEFAULT_MASS = {"lugre": 0.0022, "lugre_nominal": 0.0022, "stribeck": 0.0026}
+# what a recorder must have subscribed to before sample 0, so a bag holds the run from its start
+RECORDED_LOOP_TOPICS = ("/servo/state", "/servo/friction", "/servo/command", "/controller/reference",
+                        "/controller/error", "/controller/friction_estimate")
 
 
 class ReceivedCommand(NamedTuple):
@@ -130,10 +133,11 @@ class PlantNode(Node):
         self.finished = Future()
 
         qos = loop_qos(self.options.reliability)
-        self._state_pub = self.create_publisher(JointState, "/servo/state", qos)
-        self._friction_pub = self.create_publisher(JointState, "/servo/friction", qos)
+        publisher_qos = loop_qos(self.options.reliability, publisher=True)
+        self._state_pub = self.create_publisher(JointState, "/servo/state", publisher_qos)
+        self._friction_pub = self.create_publisher(JointState, "/servo/friction", publisher_qos)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._clock_pub = (self.create_publisher(Clock, "/clock", 10)
+        self._clock_pub = (self.create_publisher(Clock, "/clock", publisher_qos)
                            if self.clock_mode == "lockstep" else None)
         self._command_sub = self.create_subscription(JointState, "/servo/command", self._on_command, qos)
         self._state_msg = joint_state("position", "velocity", "effort")
@@ -150,12 +154,29 @@ class PlantNode(Node):
         self.add_post_set_parameters_callback(lambda _parameters: self._cache_timeouts())
         self.create_timer(1.0, self._publish_diagnostics)
 
+        if p("start_gate_node"):
+            self.get_logger().info(f"waiting for node {p('start_gate_node')!r} to subscribe to "
+                                   + ", ".join(RECORDED_LOOP_TOPICS))
         if self.clock_mode == "lockstep":
             self._awaiting_since_ns = None
             self._lockstep_timer = self.create_timer(0.005, self._lockstep_tick)
             self.get_logger().info("lockstep: waiting for a controller on /servo/command")
         else:
-            self._start_realtime(p("realtime_loop"))
+            self._gate_timer = self.create_timer(0.005, self._realtime_gate_tick)
+
+    def _start_gate_open(self) -> bool:
+        """True once a node named `start_gate_node` (or `<start_gate_node>_…`, as the recorder's
+        intake node) subscribes to every loop topic; always true without a gate."""
+        gate = self._value("start_gate_node")
+        return not gate or all(
+            any(info.node_name == gate or info.node_name.startswith(gate + "_")
+                for info in self.get_subscriptions_info_by_topic(topic))
+            for topic in RECORDED_LOOP_TOPICS)
+
+    def _realtime_gate_tick(self) -> None:
+        if self._running and self._start_gate_open():
+            self._gate_timer.cancel()
+            self._start_realtime(self._value("realtime_loop"))
 
     # --- parameters --------------------------------------------------------------------------
 
@@ -202,6 +223,11 @@ class PlantNode(Node):
                                describe("sample clock: a thread sleeping to absolute deadlines, or a "
                                         "rclpy timer (the naive baseline)", read_only=True,
                                         choices=REALTIME_LOOPS))
+        self.declare_parameter("start_gate_node", "",
+                               describe("start sample 0 only once the node of this name (the "
+                                        "recorder, or its <name>_… helper node) subscribes to "
+                                        "every loop topic ('': at once)",
+                                        read_only=True))
         for name, choices in (("clock_mode", CLOCK_MODES), ("realtime_loop", REALTIME_LOOPS)):
             check_choice(name, self._value(name), choices)
         self.options = declare_loop_parameters(self)
@@ -337,7 +363,8 @@ class PlantNode(Node):
             return
         now_ns = time.monotonic_ns()
         if self._awaiting_since_ns is None:
-            if self._state_pub.get_subscription_count() and self._command_sub.get_publisher_count():
+            if (self._state_pub.get_subscription_count() and self._command_sub.get_publisher_count()
+                    and self._start_gate_open()):
                 self.get_logger().info("lockstep: controller connected, starting")
                 self._start_ns = now_ns
                 self._awaiting_since_ns = now_ns

@@ -1,0 +1,277 @@
+"""Plant and controller as real processes on an isolated ROS graph: the loop, live parameters,
+lockstep determinism, the watchdog and the plant going away."""
+import math
+import signal
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from ros_harness import CONFIG, wait_for
+from svm_friction_ros.control import PDSVMController
+from svm_friction_ros.friction import friction_from_parameters
+from svm_friction_ros.nodes.plant_node import RECORDED_LOOP_TOPICS
+from svm_friction_ros.plant import ServoPlant
+from svm_friction_ros.reference import SineReference
+from svm_friction_ros.simulation import simulate
+from svm_friction_ros.svr import SplineSVR
+
+SYSTEM1 = CONFIG / "system1_lugre.yaml"
+STARTUP = 30.0   # node processes import numpy, scipy and rclpy on a shared, loaded machine
+
+
+def stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def latest_status(messages, prefix: str):
+    """(level, message, values) of the newest /diagnostics status whose name starts with prefix."""
+    for array in reversed(messages):
+        for status in array.status:
+            if status.name.startswith(prefix):
+                return status.level, status.message, {kv.key: kv.value for kv in status.values}
+    return None
+
+
+def by_stamp(messages) -> dict:
+    return {stamp_ns(m): m for m in list(messages)}
+
+
+def law_holds(commands, errors, kp, kd, after_ns=-1) -> int:
+    """Number of samples after `after_ns` where u = −kp·e − kd·ė (no compensation, no limit)."""
+    errors = by_stamp(errors)
+    matched = 0
+    for stamp, command in by_stamp(commands).items():
+        if stamp > after_ns and stamp in errors:
+            e, de = errors[stamp].position[0], errors[stamp].velocity[0]
+            if abs(command.effort[0] - (-kp * e - kd * de)) <= 1e-12 * max(1.0, abs(command.effort[0])):
+                matched += 1
+    return matched
+
+
+@pytest.fixture
+def realtime_loop(ros_graph, ros_probe):
+    """Plant and controller of system 1 in realtime, with the probe listening to the loop."""
+    topics = {name: ros_probe.collect(JointState, topic, 1000) for name, topic in
+              (("state", "/servo/state"), ("command", "/servo/command"), ("error", "/controller/error"))}
+    topics["diagnostics"] = ros_probe.collect(DiagnosticArray, "/diagnostics")
+    nodes = {"controller": ros_graph.start("controller_node", SYSTEM1),
+             "plant": ros_graph.start("plant_node", SYSTEM1)}
+    ros_probe.spin_until(lambda: len(topics["command"]) > 200, STARTUP, "commands flowing")
+    return nodes, topics
+
+
+def test_state_and_command_flow(realtime_loop, ros_probe):
+    nodes, topics = realtime_loop
+    ros_probe.spin_until(lambda: latest_status(topics["diagnostics"], "plant_node"), 5.0, "plant diagnostics")
+    states, commands = by_stamp(topics["state"]), by_stamp(topics["command"])
+    assert all(stamp % 1_000_000 == 0 for stamp in states)          # sample time k·T
+    assert all(stamp % 1_000_000 == 0 for stamp in commands)        # commands carry a state's stamp
+    assert len(set(commands) & set(states)) > 100
+    assert all(math.isfinite(c.effort[0]) for c in commands.values())
+    level, _, values = latest_status(topics["diagnostics"], "plant_node")
+    for key in ("achieved_rate_hz", "period_jitter_p99_us", "fresh_command_fraction", "round_trip_p99_us",
+                "published", "watchdog", "bad_commands"):
+        assert key in values
+    assert 200 < float(values["achieved_rate_hz"]) < 1200  # not a benchmark: the machine is shared
+    assert all(node.alive() for node in nodes.values())
+
+
+def test_kp_change_at_runtime_changes_the_torque_as_the_law_says(realtime_loop, ros_probe):
+    _, topics = realtime_loop
+    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 5.0, 1.0) > 50, 10.0,
+                         "u = −5e − ė")
+    results = ros_probe.set_parameters("controller_node", {"kp": 12.0})
+    assert results[0].successful, results[0].reason
+    changed_at = max(by_stamp(topics["command"]))
+    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 12.0, 1.0, changed_at) > 50,
+                         10.0, "u = −12e − ė after the change")
+    assert ros_probe.get_parameters("controller_node", ["kp"])["kp"] == 12.0
+
+
+@pytest.mark.parametrize("values, words", [
+    ({"kp": -1.0}, ["kp", "> 0"]),
+    ({"kd": math.nan}, ["kd"]),
+    ({"kp": 0.0}, ["kp"]),
+    ({"compensation": "magic"}, ["compensation", "svm"]),
+    ({"reference.type": "square"}, ["reference.type"]),
+    ({"reference.frequency": -2.0}, ["frequency"]),
+    ({"torque_limit": -1.0}, ["torque_limit"]),
+    ({"compensation": "svm"}, ["model_path"]),
+    ({"model_path": "/nonexistent/model.json"}, ["/nonexistent/model.json"]),
+    ({"kp": "five"}, ["type"]),
+])
+def test_bad_controller_parameter_is_rejected_with_a_reason_and_the_old_value_kept(
+        ros_graph, ros_probe, values, words):
+    ros_graph.start("controller_node", SYSTEM1)
+    before = ros_probe.get_parameters("controller_node", list(values), timeout=STARTUP)
+    results = ros_probe.set_parameters("controller_node", values)
+    assert not all(r.successful for r in results)
+    reason = " ".join(r.reason for r in results).lower()
+    assert all(word.lower() in reason for word in words), reason
+    assert ros_probe.get_parameters("controller_node", list(values)) == before
+
+
+def test_bad_plant_parameter_is_rejected_and_the_loop_keeps_running(ros_graph, ros_probe):
+    states = ros_probe.collect(JointState, "/servo/state")
+    ros_graph.start("plant_node", SYSTEM1)
+    ros_probe.spin_until(lambda: len(states) > 10, STARTUP, "plant publishing")
+    for values in ({"watchdog_timeout": math.nan}, {"watchdog_timeout": -1.0}, {"system": "stribeck"},
+                   {"mass": 1.0}):
+        results = ros_probe.set_parameters("plant_node", values)
+        assert not results[0].successful and results[0].reason, values
+    assert ros_probe.get_parameters("plant_node", ["watchdog_timeout", "system"]) == \
+        {"watchdog_timeout": 0.02, "system": "lugre"}
+    count = len(states)
+    ros_probe.spin_until(lambda: len(states) > count + 50, 5.0, "plant still publishing")
+
+
+def test_lockstep_equals_the_offline_simulation_at_every_sample(ros_graph, ros_probe, tmp_path):
+    duration = 2.0
+    reliable = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    states = ros_probe.collect(JointState, "/servo/state", reliable)
+    for topic in RECORDED_LOOP_TOPICS[1:]:      # the probe is the plant's start gate, like a recorder
+        ros_probe.collect(JointState, topic, reliable)
+    ros_graph.start("controller_node", SYSTEM1, params={"use_sim_time": True})
+    plant = ros_graph.start("plant_node", SYSTEM1, params={
+        "clock_mode": "lockstep", "duration": duration, "start_gate_node": "test_probe",
+        "report_file": str(tmp_path / "plant.json")})
+    n = round(duration / 1e-3)
+    ros_probe.spin_until(lambda: len(states) > n, 60.0, f"{n + 1} lockstep samples")
+    wait_for(lambda: not plant.alive(), 10.0, what="plant to stop after its duration")
+
+    offline = simulate(ServoPlant(0.0022, friction_from_parameters("lugre")),
+                       PDSVMController(5.0, 1.0, SineReference(1.0, 1.0, 0.0)), duration)
+    received = sorted(states, key=stamp_ns)
+    assert [stamp_ns(m) for m in received] == [k * 1_000_000 for k in range(n + 1)]
+    position = np.array([m.position[0] for m in received[:n]])
+    velocity = np.array([m.velocity[0] for m in received[:n]])
+    np.testing.assert_allclose(position, offline.position, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(velocity, offline.velocity, rtol=0, atol=1e-9)
+    applied = np.array([m.effort[0] for m in received[1:n + 1]])  # torque over the sample that ended
+    np.testing.assert_allclose(applied, offline.applied_torque, rtol=0, atol=1e-9)
+    assert "lockstep_timeouts" in (tmp_path / "plant.json").read_text()
+
+
+def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes(
+        ros_graph, ros_probe, realtime_loop):
+    nodes, topics = realtime_loop
+    nodes["controller"].stop(signal.SIGKILL)
+    last_command = max(by_stamp(topics["command"]))
+
+    def zero_torque_since():
+        zero = [s for s in by_stamp(topics["state"]).items() if s[0] > last_command and s[1].effort[0] == 0.0]
+        return min(zero)[0] if zero else None
+    first_zero = ros_probe.spin_until(zero_torque_since, 5.0, "zero torque after the controller died")
+    watchdog = ros_probe.get_parameters("plant_node", ["watchdog_timeout"])["watchdog_timeout"]
+    # sample time runs with the wall clock: zero torque within the timeout (+ 2 samples, + the
+    # commands in flight the probe missed)
+    assert (first_zero - last_command) * 1e-9 <= watchdog + 0.01
+    ros_probe.spin_until(lambda: (latest_status(topics["diagnostics"], "plant_node") or [0])[0]
+                         == DiagnosticStatus.ERROR, 5.0, "watchdog error in /diagnostics")
+
+    restarted_at = max(by_stamp(topics["state"]))
+    ros_graph.start("controller_node", SYSTEM1)
+    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 5.0, 1.0, restarted_at) > 100,
+                         STARTUP, "a restarted controller tracking")
+    ros_probe.spin_until(lambda: [s for s in by_stamp(topics["state"]).items()
+                                  if s[0] > restarted_at + 200_000_000 and s[1].effort[0] != 0.0],
+                         5.0, "non-zero torque applied again")
+    ros_probe.spin_until(lambda: latest_status(topics["diagnostics"], "plant_node")[0] == DiagnosticStatus.OK,
+                         5.0, "plant diagnostics back to OK")
+
+
+def test_plant_killed_controller_reports_stale_state_and_stops_publishing(
+        ros_graph, ros_probe, realtime_loop):
+    nodes, topics = realtime_loop
+    nodes["plant"].stop(signal.SIGKILL)
+    ros_probe.spin_until(lambda: (latest_status(topics["diagnostics"], "controller_node") or [0, ""])[1]
+                         .startswith("stale"), 5.0, "controller reporting stale state")
+    count = len(topics["command"])
+    ros_probe.spin_for(1.0)
+    assert len(topics["command"]) == count, "the controller kept publishing without a plant"
+    assert nodes["controller"].alive()
+    assert "plant gone" in nodes["controller"].output()
+
+
+def test_bad_states_never_give_a_non_finite_torque_and_are_counted(ros_graph, ros_probe):
+    commands = ros_probe.collect(JointState, "/servo/command")
+    diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
+    controller = ros_graph.start("controller_node", SYSTEM1)
+    publisher = ros_probe.node.create_publisher(JointState, "/servo/state", 10)
+    ros_probe.spin_until(lambda: publisher.get_subscription_count() > 0, STARTUP, "controller subscribed")
+
+    def state(k, position=(0.0,), velocity=(0.0,)):
+        msg = JointState(name=["servo"], position=list(position), velocity=list(velocity))
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * 1_000_000, 1_000_000_000)
+        return msg
+    bad = [state(1, (math.nan,)), state(2, velocity=(math.inf,)), state(3, position=()),
+           state(4, velocity=(0.0, 1.0))]
+    for msg in [state(10), *bad, state(9), state(10), state(11), state(12, (1e308,), (-1e308,))]:
+        publisher.publish(msg)
+    expected = {"non_finite": 2, "wrong_length": 2, "out_of_order": 2, "non_finite_torque": 1}
+
+    def counted():
+        status = latest_status(diagnostics, "controller_node")
+        return status and all(int(status[2][f"bad_states_{kind}"]) == n for kind, n in expected.items())
+    ros_probe.spin_until(counted, 5.0, f"bad states counted in /diagnostics as {expected}")
+    assert sorted(stamp_ns(c) for c in commands) == [10_000_000, 11_000_000]
+    assert all(math.isfinite(c.effort[0]) for c in commands)
+    assert controller.alive()
+
+
+def test_non_finite_command_is_applied_as_zero_torque_and_counted(ros_graph, ros_probe):
+    states = ros_probe.collect(JointState, "/servo/state", 1000)
+    diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
+    # a long watchdog, so that a zero torque below can only come from the NaN handling
+    ros_graph.start("plant_node", SYSTEM1, params={"watchdog_timeout": 5.0})
+    publisher = ros_probe.node.create_publisher(JointState, "/servo/command", 10)
+    ros_probe.spin_until(lambda: publisher.get_subscription_count() > 0 and states, STARTUP, "plant up")
+
+    def answer_latest(torque, samples):
+        for _ in range(samples):
+            msg = JointState(name=["servo"], effort=[torque])
+            msg.header.stamp = states[-1].header.stamp
+            publisher.publish(msg)
+            ros_probe.spin_for(0.005)
+    answer_latest(0.1, 40)
+    answer_latest(math.nan, 20)
+    answer_latest(math.inf, 20)
+    ros_probe.spin_for(0.2)
+    applied = [s.effort[0] for s in sorted(states, key=stamp_ns)]
+    assert 0.1 in applied                                            # a good command is applied
+    after_good = applied[len(applied) - applied[::-1].index(0.1):]
+    assert len(after_good) > 50 and all(torque == 0.0 for torque in after_good)
+    assert all(math.isfinite(s.position[0]) for s in states)
+
+    def counted():
+        status = latest_status(diagnostics, "plant_node")
+        return status and int(status[2]["bad_commands"]) > 0 and status[2]["watchdog_samples"] == "0"
+    ros_probe.spin_until(counted, 5.0, "bad commands counted, watchdog never tripped")
+
+
+def test_a_new_model_is_swapped_in_and_a_bad_one_refused(ros_graph, ros_probe, tmp_path):
+    velocity = np.linspace(-1.0, 1.0, 41)
+    model = SplineSVR(C=10.0, epsilon=1e-3).fit(velocity, 0.3 * np.tanh(20 * velocity) + 0.02 * velocity)
+    good = model.save(tmp_path / "model.json")
+    bad = tmp_path / "truncated.json"
+    bad.write_text(good.read_text()[:50])
+    estimates = ros_probe.collect(JointState, "/controller/friction_estimate")
+    ros_graph.start("controller_node", SYSTEM1)
+    results = ros_probe.set_parameters("controller_node", {"model_path": str(good), "compensation": "svm"},
+                                       timeout=STARTUP)
+    assert all(r.successful for r in results), [r.reason for r in results]
+    results = ros_probe.set_parameters("controller_node", {"model_path": str(bad)})
+    assert not results[0].successful and str(bad) in results[0].reason
+    assert ros_probe.get_parameters("controller_node", ["model_path"])["model_path"] == str(good)
+
+    publisher = ros_probe.node.create_publisher(JointState, "/servo/state", 10)
+    ros_probe.spin_until(lambda: publisher.get_subscription_count() > 0, 10.0, "controller subscribed")
+    msg = JointState(name=["servo"], position=[0.1], velocity=[0.4])
+    msg.header.stamp.nanosec = 7_000_000
+    publisher.publish(msg)
+    ros_probe.spin_until(lambda: estimates, 5.0, "a friction estimate")
+    assert estimates[0].velocity[0] == 0.4
+    assert estimates[0].effort[0] == pytest.approx(model.predict_one(0.4), abs=1e-12)
