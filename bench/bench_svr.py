@@ -40,7 +40,8 @@ def dataset(kind: str, n: int):
         return v, LuGreFriction.table1().static_map(v)
     if kind == "log":
         v = np.cos(np.arange(n) * 1e-3)
-        y = LuGreFriction.table1().static_map(v) + 1e-4 * np.random.default_rng(1).standard_normal(n)
+        noise = 1e-4 * np.random.default_rng(1).standard_normal(n)
+        y = LuGreFriction.table1().static_map(v) + noise
         return v, y
     raise ValueError(kind)
 
@@ -61,7 +62,8 @@ def child(kind, n, solver, backend):
     cpu = time.process_time() - c0
     _, tm_peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    print(json.dumps(dict(kind=kind, n=n, solver=m.solver_, time=wall, cpu=cpu, objective=m.objective_,
+    print(json.dumps(dict(kind=kind, n=n, solver=m.solver_, time=wall, cpu=cpu,
+                          objective=m.objective_,
                           dual_objective=m.dual_objective_, status=m.status_, n_iter=m.n_iter_,
                           knots=len(m.knots_), rss_delta_mb=rss_mb() - base,
                           tracemalloc_peak_mb=tm_peak / 2 ** 20,
@@ -182,7 +184,8 @@ def main():
             print(f"{n:>8} ERROR {r['error']}")
             continue
         gap = (r["objective"] + r["dual_objective"]) / r["objective"]
-        print(f"{n:>8} {r['time']:>7.2f} {r['cpu']:>6.2f} {r['n_iter']:>5} {r['status']:>8} {r['objective']:>16.6f} "
+        print(f"{n:>8} {r['time']:>7.2f} {r['cpu']:>6.2f} {r['n_iter']:>5} {r['status']:>8} "
+              f"{r['objective']:>16.6f} "
               f"{gap:>8.1e} {r['rss_delta_mb']:>11.1f} {1000 * r['rss_delta_mb'] / n:>6.2f} "
               f"{r['tracemalloc_peak_mb']:>14.1f}")
     if not args.quick:

@@ -282,7 +282,8 @@ class SplineSVR:
     backend : QP solver, ``"clarabel"`` or ``"osqp"``; None = Clarabel for sparse, OSQP for dense.
     tol : solver tolerance (gap/feasibility for Clarabel, eps_abs = eps_rel for OSQP);
         None = 1e-9 (Clarabel) and 1e-8 (OSQP) on the sparse form; 1e-8 (Clarabel) and 1e-6
-        (OSQP) on the dense dual (enough for its optimum to 1e-7 relative; its β, and so its function, stay rough).
+        (OSQP) on the dense dual (enough for its optimum to 1e-7 relative; its β, and so its
+        function, stay rough).
     max_iter : solver iteration limit; None = 200 (Clarabel) or 100,000 (OSQP).
 
     Learned attributes

@@ -6,7 +6,6 @@ integral form and by quadrature, the static friction map of Table 1, the dense d
 literal (α, α*) variables solved by a different solver (Clarabel interior point) than the dense
 code path of the module (OSQP on (β, α))."""
 import json
-import math
 import pickle
 import time
 
