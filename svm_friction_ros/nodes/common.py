@@ -146,6 +146,7 @@ def declare_loop_parameters(node) -> LoopOptions:
         "write the end-of-run figures here as JSON ('' : none)", read_only=True)).value
     check_choice("executor", executor, EXECUTORS)
     check_choice("qos.reliability", reliability, RELIABILITIES)
+    check_report_file(report_file)
     apply_scheduling(cpu, priority)
     return LoopOptions(executor, reliability, report_file)
 
@@ -229,6 +230,24 @@ def diagnostic_status(name: str, hardware_id: str, level: bytes, message: str,
         return f"{value:.6g}" if isinstance(value, float) else str(value)
     return DiagnosticStatus(name=name, hardware_id=hardware_id, level=level, message=message,
                             values=[KeyValue(key=k, value=text(v)) for k, v in values.items()])
+
+
+def check_report_file(path: str) -> None:
+    """Refuse at start, not after the run, a report file that could not be written: its folder
+    not creatable or not writable (e.g. under a regular file, or in /proc), or a folder itself."""
+    if not path:
+        return
+    target = Path(path)
+    folder = target.parent
+    try:
+        if target.is_dir():
+            raise IsADirectoryError(21, "is a folder")
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".{target.name}.writable"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        raise ValueError(f"report_file {path}: cannot be written ({error.strerror or error})") from None
 
 
 def write_report(path: str, report: dict) -> None:

@@ -1,0 +1,206 @@
+"""Faults of a running graph that test_nodes.py and test_recorder.py do not already show.
+
+(The watchdog after a controller SIGKILL, a restarted controller tracking again, and the
+controller reporting a killed plant are in test_nodes.py; recorder SIGINT/SIGTERM and SIGKILL
+against a test publisher in test_recorder.py.)
+
+- recorder SIGKILLed in the middle of a realtime plant + controller run: `bag_repair` makes the
+  bag whole, the recovered samples are gap-free, and the samples lost to the kill (what the plant
+  had published by then minus what was recovered) are at most one chunk's worth;
+- truncated, corrupt, empty and wrong-version model files (and a folder) offered to a running
+  controller are refused naming the file, the model in use stays in use;
+- output that cannot be written is reported at start: the trainer's model path, the loop nodes'
+  report files, the recorder's bag folder — under a regular file or in /proc (tests run as
+  root, so chmod would not stop them).
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import JointState
+
+from param_client import ParameterClient
+from ros_harness import BIN, CONFIG, wait_for
+from simulated_bags import paper_pd_run, write_run_bag
+from svm_friction_ros.friction import LuGreFriction
+from svm_friction_ros.svr import SplineSVR
+
+SYSTEM1 = CONFIG / "system1_lugre.yaml"
+STARTUP = 30.0
+
+
+def stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def recorder_counts(diagnostics) -> dict:
+    for array in reversed(diagnostics):
+        for status in array.status:
+            if status.name.startswith("recorder"):
+                return {kv.key: int(kv.value) for kv in status.values}
+    return {}
+
+
+# --- recorder SIGKILL during a realtime run -----------------------------------------------------
+
+def test_recorder_sigkill_mid_run_loses_at_most_one_chunk_of_the_plants_samples(
+        ros_graph, ros_probe, tmp_path):
+    from svm_friction_ros.bag import BagReader, read_joint_states
+
+    chunk_size = 16 * 1024
+    bag, report = tmp_path / "killed_run", tmp_path / "plant_report.json"
+    diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
+    recorder = ros_graph.start("recorder_node", params={
+        "output": str(bag), "chunk_size": chunk_size, "discovery_period": 0.05,
+        "exclude_regex": "/(rosout|parameter_events)"})
+    wait_for(lambda: "recording to" in recorder.output(), STARTUP, what="recorder up")
+    ros_graph.start("controller_node", SYSTEM1)
+    plant = ros_graph.start("plant_node", SYSTEM1, params={"report_file": str(report)})
+    ros_probe.spin_until(lambda: recorder_counts(diagnostics).get("/servo/state", 0) > 2000, STARTUP,
+                         "2 s of the loop recorded")
+    killed_at_ns = time.time_ns()
+    recorder.stop(signal.SIGKILL)
+    ros_probe.spin_for(0.3)
+    assert plant.stop() == 0
+    published = json.loads(report.read_text())["published"]
+
+    repair = subprocess.run([str(BIN / "bag_repair"), str(bag)], capture_output=True, text=True,
+                            timeout=60)
+    assert repair.returncode == 0, repair.stderr
+    kept = re.search(r"kept (\d+) messages in (\d+) complete chunks", repair.stdout)
+    assert kept, repair.stdout
+    chunks = int(kept.group(2))
+    with BagReader(bag) as reader:
+        reader.verify()
+        states = read_joint_states(reader, "/servo/state")
+    samples = np.round(states.stamp * 1000).astype(np.int64)
+    first, last = int(samples.min()), int(samples.max())
+    # gap-free: every sample from the first recorded one to the last is there exactly once
+    assert sorted(samples.tolist()) == list(range(first, last + 1))
+    # the plant's sample clock runs with the wall clock; its start in wall time is the smallest
+    # (receive time − sample time) of the recorded states (latency ≥ 0)
+    plant_start_ns = int(np.min(states.log_time - samples * 1_000_000))
+    published_by_kill = min((killed_at_ns - plant_start_ns) // 1_000_000 + 1, published)
+    lost = published_by_kill - last - 1
+    per_chunk = len(samples) / chunks   # /servo/state samples per chunk (all topics share chunks)
+    in_queue = 10 + 2   # recorder poll period 10 ms at 1 kHz, plus 2 samples of clock estimate
+    print(f"recorder SIGKILL mid-run: plant published {published} states in all, {published_by_kill} "
+          f"by the kill; bag recovered {len(samples)} (samples {first}..{last}) in {chunks} chunks "
+          f"of {chunk_size} B; lost to the kill {lost} (one chunk holds ~{per_chunk:.0f} states)")
+    assert -2 <= lost <= math.ceil(per_chunk) + in_queue
+
+
+# --- bad model files offered to a running controller -----------------------------------------
+
+@pytest.fixture(scope="module")
+def good_model(tmp_path_factory):
+    v = np.concatenate([np.linspace(-1.0, -0.05, 60), np.linspace(0.05, 1.0, 60)])
+    model = SplineSVR(C=1e3, epsilon=1e-3).fit(v, LuGreFriction.table1().static_map(v))
+    return model.save(tmp_path_factory.mktemp("model") / "good.json")
+
+
+def bad_model_files(good: Path, folder: Path) -> dict:
+    text = good.read_bytes()
+    doc = json.loads(text)
+    files = {}
+    files["truncated"] = folder / "truncated.json"
+    files["truncated"].write_bytes(text[: len(text) // 2])
+    files["corrupt"] = folder / "corrupt.json"
+    files["corrupt"].write_bytes(text[:100] + bytes(range(256)) + text[356:])
+    files["empty"] = folder / "empty.json"
+    files["empty"].write_bytes(b"")
+    files["wrong_version"] = folder / "v99.json"
+    files["wrong_version"].write_text(json.dumps(dict(doc, version=99)))
+    files["wrong_format"] = folder / "other.json"
+    files["wrong_format"].write_text(json.dumps(dict(doc, format="pickle")))
+    files["nan_knots"] = folder / "nan.json"
+    files["nan_knots"].write_text(text.decode().replace('"knots": [', '"knots": [NaN, ', 1))
+    files["a_folder"] = folder / "a_folder.json"
+    files["a_folder"].mkdir()
+    files["missing"] = folder / "missing.json"
+    return files
+
+
+def test_bad_model_files_are_refused_and_the_running_model_stays_in_use(
+        ros_graph, ros_probe, tmp_path, good_model):
+    estimates = ros_probe.collect(JointState, "/controller/friction_estimate")
+    commands = ros_probe.collect(JointState, "/servo/command")
+    controller = ros_graph.start("controller_node", SYSTEM1)
+    ros_graph.start("plant_node", SYSTEM1)
+    ros_probe.spin_until(lambda: len(commands) > 100, STARTUP, "loop running")
+    client = ParameterClient(ros_probe, "controller_node")
+    results = client.set({"model_path": str(good_model), "compensation": "svm"})
+    assert all(r.successful for r in results), [r.reason for r in results]
+    model = SplineSVR.load(good_model)
+
+    def estimates_follow_the_model(after_ns: int, count: int = 50):
+        new = [m for m in list(estimates) if stamp_ns(m) > after_ns]
+        return len(new) >= count and all(
+            m.effort[0] == model.predict_one(m.velocity[0]) for m in new[-count:]) and new
+
+    ros_probe.spin_until(lambda: estimates_follow_the_model(0) and
+                         any(m.effort[0] != 0.0 for m in estimates[-50:]), 10.0, "f̂ from the model")
+    for kind, path in bad_model_files(good_model, tmp_path).items():
+        results = client.set({"model_path": str(path)})
+        assert not results[0].successful, f"{kind} model accepted"
+        assert str(path) in results[0].reason, (kind, results[0].reason)
+        assert client.get(["model_path", "compensation"]) == {"model_path": str(good_model),
+                                                              "compensation": "svm"}
+        changed_at = stamp_ns(estimates[-1])
+        ros_probe.spin_until(lambda: estimates_follow_the_model(changed_at), 10.0,
+                             f"the good model still in use after the {kind} file")
+    assert controller.alive()
+
+
+# --- output that cannot be written, reported at start -------------------------------------------
+
+def unwritable_places(tmp_path: Path) -> dict:
+    regular = tmp_path / "regular_file"
+    regular.write_text("not a folder")
+    return {"under_a_file": regular / "out", "in_proc": Path("/proc/svm_friction_test_out")}
+
+
+@pytest.mark.parametrize("place", ["under_a_file", "in_proc"])
+def test_trainer_refuses_an_unwritable_model_folder_before_reading_the_bag(tmp_path, place):
+    bag = write_run_bag(tmp_path / "bag", paper_pd_run(0.5), topics=("/servo/state", "/servo/friction"))
+    model_path = unwritable_places(tmp_path)[place] / "model.json"
+    started = time.monotonic()
+    done = subprocess.run([str(BIN / "trainer_node"), str(bag), "--model-path", str(model_path)],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1
+    assert "cannot write" in done.stderr and str(model_path.parent) in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr
+    assert "pairs from" not in done.stderr + done.stdout      # refused before any work
+    assert not model_path.exists()
+    print(f"trainer refused {model_path} after {time.monotonic() - started:.1f} s")
+
+
+@pytest.mark.parametrize("node", ["plant_node", "controller_node"])
+@pytest.mark.parametrize("place", ["under_a_file", "in_proc", "a_folder"])
+def test_loop_nodes_refuse_an_unwritable_report_file_at_start(ros_graph, tmp_path, node, place):
+    if place == "a_folder":
+        report = tmp_path / "a_folder"
+        report.mkdir()
+    else:
+        report = unwritable_places(tmp_path)[place] / "report.json"
+    process = ros_graph.start(node, SYSTEM1, params={"report_file": str(report)})
+    wait_for(lambda: not process.alive(), STARTUP, what=f"{node} to refuse {report}")
+    assert process.proc.returncode != 0
+    assert f"report_file {report}" in process.output()
+
+
+def test_recorder_refuses_a_bag_folder_in_proc(ros_graph):
+    output = Path("/proc/svm_friction_test_bag")
+    recorder = ros_graph.start("recorder_node", params={"output": str(output)})
+    wait_for(lambda: not recorder.alive(), STARTUP, what="recorder to refuse the output folder")
+    assert recorder.proc.returncode == 1
+    assert str(output) in recorder.output() and "Traceback" not in recorder.output()
