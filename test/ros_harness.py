@@ -47,11 +47,12 @@ def wait_for(condition, timeout: float, interval: float = 0.02, what: str = "con
 
 
 class NodeProcess:
-    """One console-script node started as a real process with `--ros-args`; output kept in a log file."""
+    """One console-script node started as a real process with `--ros-args`; output kept in a log file.
+    `executable` is a console script of this venv, or a path (as `ros2 run` resolves one)."""
 
     def __init__(self, executable: str, env: dict, log_dir: Path, ros_args=(), args=()):
-        self.name = executable
-        self.log_path = Path(log_dir) / f"{executable}-{time.monotonic_ns()}.log"
+        self.name = Path(executable).name
+        self.log_path = Path(log_dir) / f"{self.name}-{time.monotonic_ns()}.log"
         cmd = [str(BIN / executable), *args]
         if ros_args:
             cmd += ["--ros-args", *ros_args]

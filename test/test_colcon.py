@@ -1,0 +1,55 @@
+"""The standard ament_python layout: a real `colcon build` installs what `ros2 run` needs, and a
+node started the way `ros2 run svm_friction_ros plant_node` starts it works."""
+import os
+import subprocess
+import sys
+
+import pytest
+from sensor_msgs.msg import JointState
+
+from ros_harness import BIN, REPO
+
+PACKAGE = "svm_friction_ros"
+NODES = ("plant_node", "controller_node")
+
+
+@pytest.fixture(scope="module")
+def install_prefix(tmp_path_factory):
+    """`colcon build` of the repository into a temporary build and install base."""
+    workspace = tmp_path_factory.mktemp("colcon")
+    env = dict(os.environ, AMENT_PREFIX_PATH=sys.prefix)
+    result = subprocess.run(
+        [str(BIN / "colcon"), "--log-base", str(workspace / "log"), "build", "--base-paths", str(REPO),
+         "--packages-select", PACKAGE, "--build-base", str(workspace / "build"),
+         "--install-base", str(workspace / "install")],
+        cwd=workspace, env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return workspace / "install" / PACKAGE
+
+
+def test_install_tree_has_the_nodes_and_the_ament_index_entry(install_prefix):
+    for node in NODES:
+        assert os.access(install_prefix / "lib" / PACKAGE / node, os.X_OK), node
+    assert (install_prefix / "share" / "ament_index" / "resource_index" / "packages" / PACKAGE).is_file()
+    assert (install_prefix / "share" / PACKAGE / "package.xml").is_file()
+    assert (install_prefix / "share" / PACKAGE / "config" / "system1_lugre.yaml").is_file()
+
+
+def test_ros2_run_resolution_starts_a_working_node(install_prefix, ros_graph, ros_probe):
+    """`ros2 run` = get_package_prefix(package) / lib / package / executable."""
+    ros_graph.env["AMENT_PREFIX_PATH"] = f"{install_prefix}{os.pathsep}{sys.prefix}"
+    site_packages = next((install_prefix / "lib").glob("python3*/site-packages"))
+    ros_graph.env["PYTHONPATH"] = str(site_packages)        # what the install's setup.sh would add
+    where = subprocess.run(
+        [sys.executable, "-c", "from ament_index_python.packages import get_package_prefix as p;"
+         f"import {PACKAGE}; print(p('{PACKAGE}')); print({PACKAGE}.__file__)"],
+        env=ros_graph.env, cwd=install_prefix, capture_output=True, text=True, timeout=60,
+        check=True).stdout.split()
+    assert where[0] == str(install_prefix)
+    assert where[1].startswith(str(site_packages))          # the installed code, not the source tree
+    executable = os.path.join(where[0], "lib", PACKAGE, "plant_node")
+
+    states = ros_probe.collect(JointState, "/servo/state")
+    ros_graph.start(executable, install_prefix / "share" / PACKAGE / "config" / "system2_stribeck.yaml")
+    ros_probe.spin_until(lambda: len(states) > 20, 30.0, "states from the installed plant_node")
+    assert ros_probe.get_parameters("plant_node", ["system"]) == {"system": "stribeck"}
