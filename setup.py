@@ -31,6 +31,8 @@ setup(
             # project commands
             "bag_repair = svm_friction_ros.bag.repair:main",
             "svm_friction_demo = svm_friction_ros.launch:main",
+            "svm_friction_pipeline = svm_friction_ros.pipeline:main",
+            "bag_report = svm_friction_ros.bag_report:main",
             "reproduce_paper = svm_friction_ros.reproduce:main",
         ],
     },

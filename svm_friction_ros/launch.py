@@ -114,6 +114,8 @@ def node_parameters(args, node: str, report: Path) -> list[str]:
     values = {"report_file": str(report)}
     if node == "plant_node":
         values.update({"clock_mode": args.clock_mode, "duration": repr(args.duration)})
+        if args.record:
+            values["start_gate_node"] = "recorder"  # the bag then holds the run from sample 0
     else:
         if args.clock_mode == "lockstep":
             values["use_sim_time"] = "true"

@@ -10,6 +10,7 @@ import ctypes
 import json
 import math
 import os
+import signal
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -19,7 +20,9 @@ import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
+from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
@@ -57,11 +60,21 @@ def joint_state(*fields: str) -> JointState:
 
 # --- transport --------------------------------------------------------------------------------
 
-def loop_qos(reliability: str) -> QoSProfile:
-    """QoS of /servo/state and /servo/command: keep-last, a short queue; reliable by default so
-    a recorder on the same topics loses nothing, best-effort for the naive baseline."""
+PUBLISHER_HISTORY = 2000
+"""Samples a reliable loop publisher keeps for readers that have not acknowledged them yet: 2 s at
+1 kHz. A recorder descheduled for longer than the history (10 samples = 10 ms before) lost
+samples in the middle of a run on a loaded 2-core machine; the depth costs only memory."""
+
+
+def loop_qos(reliability: str, publisher: bool = False) -> QoSProfile:
+    """QoS of the loop topics: keep-last; reliable by default so a recorder on the same topics
+    loses nothing, best-effort depth 1 for the naive baseline. Readers keep a short queue (the
+    newest state matters); reliable publishers keep PUBLISHER_HISTORY for slow readers."""
     policy = ReliabilityPolicy.RELIABLE if reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
-    depth = 10 if reliability == "reliable" else 1
+    if reliability != "reliable":
+        depth = 1
+    else:
+        depth = PUBLISHER_HISTORY if publisher else 10
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=policy)
 
 
@@ -81,7 +94,10 @@ def run_node(node_class, args=None) -> None:
     not return when the context is shut down (measured: SIGINT leaves it busy-looping), while
     spin_once raises ExternalShutdownException as it should.
     """
-    rclpy.init(args=args)
+    # SIGINT and SIGTERM raise KeyboardInterrupt instead of shutting the context down at once,
+    # so the node can still hand its last samples to the recorder before it exits
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     node = node_class()
     executor = make_executor(node.options.executor)
     executor.add_node(node)
@@ -93,9 +109,18 @@ def run_node(node_class, args=None) -> None:
         pass
     finally:
         node.stop()
+        flush_publishers(node)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def flush_publishers(node, timeout: float = 2.0) -> None:
+    """Wait (bounded) until every reliable publisher's samples are acknowledged, so a reader that
+    fell behind — the recorder on a loaded machine — still gets the end of the run."""
+    if rclpy.ok(context=node.context):
+        for publisher in node.publishers:
+            publisher.wait_for_all_acked(Duration(seconds=timeout))
 
 
 def reduce_timer_slack() -> None:
