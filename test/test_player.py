@@ -15,7 +15,7 @@ from ros_harness import wait_for
 from svm_friction_ros.bag import BagReader, BagWriter
 from svm_friction_ros.bag.metadata import qos_profile_record
 from test_recorder import (STARTUP, assert_values, final_output, published_count, start_publisher,
-                           start_recorder)
+                           start_recorder, wait_recording)
 
 TYPE = "sensor_msgs/msg/JointState"
 START_NS = 1_700_000_000_000_000_000
@@ -38,20 +38,29 @@ def write_bag(bag_dir, count: int = 1000):
 
 
 def collect_with_arrival(probe, msg_type, topic):
-    """[(reception time in ns, message)] of a topic, filled while the probe spins; the time is
-    the middleware's, so it measures the player, not the probe's own callback latency."""
+    """[(publish time in ns, message)] of a topic, filled while the probe spins. The time is the
+    middleware's source timestamp, taken when the player published: it measures the player,
+    not the transport or the probe's own callback latency."""
     received = []
     probe.node.create_subscription(
-        msg_type, topic, lambda m, info: received.append((info["received_timestamp"], m)), RELIABLE)
+        msg_type, topic, lambda m, info: received.append((info["source_timestamp"], m)), RELIABLE)
     return received
 
 
 def timing_errors_ms(arrivals_ns, bag_times_ns, rate: float = 1.0) -> np.ndarray:
-    """Arrival time minus due time (bag time / rate), after removing the constant start offset."""
+    """Publish time minus due time (bag time / rate), after removing the constant start offset."""
     arrivals = np.asarray(arrivals_ns, dtype=float)
     due = (np.asarray(bag_times_ns, dtype=float) - bag_times_ns[0]) / rate
     lateness = arrivals - arrivals[0] - due
     return (lateness - np.median(lateness)) / 1e6
+
+
+def speed_ratio(arrivals_ns, bag_times_ns, rate: float = 1.0) -> float:
+    """Replay duration over due duration, robust to stalls: the median slope over pairs half
+    the stream apart."""
+    arrivals, due = np.asarray(arrivals_ns, dtype=float), np.asarray(bag_times_ns, dtype=float) / rate
+    half = len(arrivals) // 2
+    return float(np.median((arrivals[half:2 * half] - arrivals[:half]) / (due[half:2 * half] - due[:half])))
 
 
 def play(graph, bag, **params):
@@ -77,9 +86,9 @@ def test_recorded_stream_replays_with_its_content_and_timing(ros_graph, ros_prob
     assert_values([("/servo/state", m) for _, m in received], "/servo/state", 1500)
     errors = np.abs(timing_errors_ms([t for t, _ in received], log_times))
     p50, p90, p99 = np.percentile(errors, [50, 90, 99])
-    span = (received[-1][0] - received[0][0]) / (log_times[-1] - log_times[0])
+    span = speed_ratio([t for t, _ in received], log_times)
     print(f"replay timing vs recording: |error| p50 {p50:.3f} ms, p90 {p90:.3f} ms, p99 {p99:.3f} ms, "
-          f"max {errors.max():.3f} ms; span ratio {span:.4f}")
+          f"max {errors.max():.3f} ms; speed ratio {span:.4f}")
     # the median holds the recorded timing; the tail is scheduling stalls of a shared, loaded
     # machine (the player then catches up), so only most messages are asked to be within 5 ms
     assert p50 < 1.0 and np.mean(errors < 5.0) > 0.75 and abs(span - 1) < 0.02
@@ -100,7 +109,7 @@ def test_rate_start_offset_and_topic_filter(ros_graph, ros_probe, tmp_path):
     errors = np.abs(timing_errors_ms([t for t, _ in states], [t for t, _ in expected], rate=4.0))
     print("rate 4 timing |error| p50, p99 (ms):", np.percentile(errors, [50, 99]))
     assert np.percentile(errors, 50) < 1.0
-    span = (states[-1][0] - states[0][0]) / ((expected[-1][0] - expected[0][0]) / 4.0)
+    span = speed_ratio([t for t, _ in states], [t for t, _ in expected], rate=4.0)
     assert abs(span - 1) < 0.05
 
 
@@ -136,3 +145,54 @@ def test_bad_bag_is_refused_naming_the_file(ros_graph, tmp_path):
     wait_for(lambda: not missing.alive(), STARTUP, what="player to refuse a missing bag")
     assert missing.proc.returncode == 1 and "no such bag" in final_output(missing)
 
+
+
+def test_replayed_state_stream_gives_a_fresh_controller_the_recorded_commands(ros_graph, ros_probe,
+                                                                               tmp_path):
+    from ros_harness import CONFIG
+
+    system = CONFIG / "system1_lugre.yaml"
+    bag = tmp_path / "loop"
+    recorder = start_recorder(ros_graph, bag, include_regex="/servo/(state|command)")
+    controller = ros_graph.start("controller_node", system)
+    wait_recording(recorder, "/servo/command")
+    plant = ros_graph.start("plant_node", system, params={"duration": 4.0})
+    wait_for(lambda: "duration reached" in plant.output(), STARTUP + 30, what="plant to finish")
+    time.sleep(0.5)
+    assert recorder.stop(signal.SIGINT) == 0
+    controller.stop(signal.SIGINT)
+    with BagReader(bag) as reader:
+        recorded = {stamp_ns(command): command.effort[0]
+                    for _, command in reader.decoded(["/servo/command"])}
+        replayed_states = reader.topics["/servo/state"].message_count
+    assert len(recorded) > 300
+
+    commands = collect_with_arrival(ros_probe, JointState, "/servo/command")
+    ros_graph.start("controller_node", system)
+    # half speed: the controller keeps only the newest state, so on a loaded machine a stalled
+    # controller would skip states; every command it does send must equal the recorded one
+    player = play(ros_graph, bag, include_regex="/servo/state", start_delay=0.3, rate=0.5)
+    ros_probe.spin_until(lambda: not player.alive(), STARTUP + 30, "player to finish")
+    ros_probe.spin_until(quiet_for(commands, 1.0), 20.0, "the last replayed commands")
+    answered = {stamp_ns(command): command.effort[0] for _, command in commands}
+    common = sorted(set(answered) & set(recorded))
+    print(f"controller replay: {len(answered)} commands for {replayed_states} replayed states, "
+          f"{len(common)} compared with the recording")
+    assert len(common) >= 0.5 * min(len(recorded), replayed_states)
+    assert [answered[s] for s in common] == [recorded[s] for s in common]
+
+
+def quiet_for(received: list, seconds: float):
+    """A condition: nothing was added to `received` for `seconds`."""
+    last = {"count": -1, "since": time.monotonic()}
+
+    def quiet() -> bool:
+        if len(received) != last["count"]:
+            last.update(count=len(received), since=time.monotonic())
+        return time.monotonic() - last["since"] > seconds
+
+    return quiet
+
+
+def stamp_ns(message) -> int:
+    return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
