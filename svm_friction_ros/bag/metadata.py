@@ -88,7 +88,10 @@ def load_qos_profiles(text) -> list[dict]:
     """Profiles from channel metadata or metadata.yaml: a YAML string (any version) or a list."""
     if not text:
         return []
-    items = yaml.safe_load(text) if isinstance(text, str) else text
+    try:
+        items = yaml.safe_load(text) if isinstance(text, str) else text
+    except yaml.YAMLError as error:  # e.g. a python/object tag: refused, never constructed
+        raise ValueError(f"offered_qos_profiles is not plain YAML ({error})") from None
     if not isinstance(items, list):
         raise ValueError(f"offered_qos_profiles is not a list: {text!r}")
     return [normalize_qos_profile(item) for item in items if isinstance(item, dict)]

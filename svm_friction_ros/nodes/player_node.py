@@ -19,7 +19,7 @@ import rclpy
 from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.duration import Duration
-from rclpy.exceptions import ParameterException
+from rclpy.exceptions import InvalidTopicNameException, ParameterException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -91,11 +91,10 @@ class PlayerNode(Node):
                 continue
             try:
                 msg_type = message_class(topic.type)
-            except LookupError as error:
+                self._topic_publishers[name] = self.create_publisher(
+                    msg_type, name, publisher_qos(topic.offered_qos_profiles, p["queue_depth"]))
+            except (LookupError, InvalidTopicNameException) as error:  # a bag's names are data
                 self.get_logger().warning(f"not playing {name}: {error}")
-                continue
-            self._topic_publishers[name] = self.create_publisher(
-                msg_type, name, publisher_qos(topic.offered_qos_profiles, p["queue_depth"]))
         if not self._topic_publishers:
             raise PlayerConfigError(f"{self._bag.path}: no topic to play (bag has "
                                     f"{', '.join(sorted(self._bag.topics)) or 'none'})")
