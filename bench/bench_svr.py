@@ -10,8 +10,8 @@ Data: velocities uniform on [-1.2, 1.2] (seed 0), friction = Table 1 LuGre stati
 C = 1e5, eps = 1e-4; plus a 1 kHz log-like set (v = cos t, 20 s, noise 1e-4) whose knot spacings
 go down to 1e-8.  Each sparse fit runs in a fresh process, so its peak resident memory is its own
 (ru_maxrss after the fit minus after loading the data; tracemalloc's peak covers numpy/Python
-allocations only, not the solver's).  Times are wall clock on a shared machine: compare the
-ratios printed from the same run.
+allocations only, not the solver's, and is off unless --tracemalloc).  Times are wall clock and
+process CPU on a shared machine: compare the ratios printed from the same run.
 """
 from __future__ import annotations
 
@@ -50,17 +50,19 @@ def rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def child(kind, n, solver, backend):
-    """One fit in this (fresh) process; prints a JSON line."""
+def child(kind, n, solver, backend, trace=False):
+    """One fit in this (fresh) process; prints a JSON line.  tracemalloc is off unless asked:
+    measured, it triples the fit's CPU time (the solver bindings allocate many small objects)."""
     v, y = dataset(kind, n)
     base = rss_mb()
-    tracemalloc.start()
+    if trace:
+        tracemalloc.start()
     c0 = time.process_time()
     t0 = time.perf_counter()
     m = SplineSVR(C=C, epsilon=EPS, solver=solver, backend=backend).fit(v, y)
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
-    _, tm_peak = tracemalloc.get_traced_memory()
+    tm_peak = tracemalloc.get_traced_memory()[1] if trace else float("nan")
     tracemalloc.stop()
     print(json.dumps(dict(kind=kind, n=n, solver=m.solver_, time=wall, cpu=cpu,
                           objective=m.objective_,
@@ -70,9 +72,9 @@ def child(kind, n, solver, backend):
                           max_resid=m.max_abs_residual_)))
 
 
-def run_child(kind, n, solver="sparse", backend=None, timeout=900):
+def run_child(kind, n, solver="sparse", backend=None, timeout=900, trace=False):
     cmd = [sys.executable, os.path.abspath(__file__), "--child", kind, str(n), solver,
-           backend or "-"]
+           backend or "-"] + (["--tracemalloc"] if trace else [])
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     if out.returncode != 0:
         return dict(kind=kind, n=n, solver=f"{solver}/{backend}", error=out.stderr.strip()[-300:])
@@ -162,11 +164,13 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--skip-largest", action="store_true", help="leave out 100,000 samples")
     ap.add_argument("--quick", action="store_true", help="only 300 and 1,000 samples")
+    ap.add_argument("--tracemalloc", action="store_true",
+                    help="also report tracemalloc's peak (Python/numpy memory; slows fits ~3x)")
     ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         kind, n, solver, backend = args.child
-        child(kind, int(n), solver, None if backend == "-" else backend)
+        child(kind, int(n), solver, None if backend == "-" else backend, args.tracemalloc)
         return
 
     sizes = [300, 1000] if args.quick else [300, 1000, 20_000] + ([] if args.skip_largest
@@ -178,7 +182,7 @@ def main():
           f"{'gap rel':>8} {'peak RSS MB':>11} {'MB/1k':>6} {'tracemalloc MB':>14}")
     sparse = {}
     for n in sizes:
-        r = run_child("uniform", n)
+        r = run_child("uniform", n, trace=args.tracemalloc)
         sparse[n] = r
         if "error" in r:
             print(f"{n:>8} ERROR {r['error']}")
