@@ -14,7 +14,7 @@ $(STAMP): requirements.txt setup.py package.xml
 	touch $@
 
 demo: setup
-	$(PY) -m svm_friction_ros.reproduce --out out/reproduction
+	$(VENV)/bin/svm_friction_pipeline --duration 20 --out out/demo --overwrite
 
 reproduce: setup
 	$(PY) -m svm_friction_ros.reproduce --out out/reproduction
