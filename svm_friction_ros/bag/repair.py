@@ -144,7 +144,8 @@ def _salvage(source: Path, target: Path, chunk_size: int) -> RepairReport:
             else:
                 report.stopped_because = "end of file"
         except DAMAGE_ERRORS as error:
-            report.stopped_because = f"first damaged record: {describe_error(error)}"
+            report.stopped_because = ("the file ends after its last complete record" if good_until == size
+                                      else f"first damaged record: {describe_error(error)}")
         finally:
             metadata = writer.close()
     if report.messages_kept == 0:
