@@ -26,6 +26,8 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
+from svm_friction_ros.files import ensure_writable
+
 JOINT_NAME = "servo"
 EXECUTORS = ("events", "single_threaded")
 RELIABILITIES = ("reliable", "best_effort")
@@ -144,7 +146,7 @@ def apply_scheduling(cpu: int, priority: int) -> None:
         if cpu >= 0:
             os.sched_setaffinity(tid, {cpu})
         if priority > 0:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))  # PermissionError
 
 
 class LoopOptions(NamedTuple):
@@ -172,7 +174,11 @@ def declare_loop_parameters(node) -> LoopOptions:
     check_choice("executor", executor, EXECUTORS)
     check_choice("qos.reliability", reliability, RELIABILITIES)
     check_report_file(report_file)
-    apply_scheduling(cpu, priority)
+    try:
+        apply_scheduling(cpu, priority)
+    except PermissionError:
+        node.get_logger().warn(f"realtime_priority {priority}: not permitted for this user "
+                               "(needs root or CAP_SYS_NICE / rtprio limits); normal scheduling")
     return LoopOptions(executor, reliability, report_file)
 
 
@@ -262,15 +268,8 @@ def check_report_file(path: str) -> None:
     not creatable or not writable (e.g. under a regular file, or in /proc), or a folder itself."""
     if not path:
         return
-    target = Path(path)
-    folder = target.parent
     try:
-        if target.is_dir():
-            raise IsADirectoryError(21, "is a folder")
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".{target.name}.writable"
-        probe.write_bytes(b"")
-        probe.unlink()
+        ensure_writable(path)
     except OSError as error:
         raise ValueError(f"report_file {path}: cannot be written ({error.strerror or error})") from None
 

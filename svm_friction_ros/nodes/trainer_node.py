@@ -18,6 +18,7 @@ from rclpy.node import Node
 
 from svm_friction_ros.bag.joint_states import read_joint_states
 from svm_friction_ros.bag.reader import BagError, BagReader
+from svm_friction_ros.files import ensure_writable
 from svm_friction_ros.identification import (pairs_from_dynamics, pairs_from_friction,
                                              pairs_from_staircase)
 from svm_friction_ros.training import train
@@ -107,14 +108,10 @@ def check_writable(path: Path, overwrite: bool) -> None:
     """Refuse before any work: an existing file (unless overwrite) or a folder we cannot write."""
     if path.exists() and not overwrite:
         raise TrainerError(f"{path}: exists; pass overwrite:=true to replace it")
-    folder = path.parent if str(path.parent) else Path(".")
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".{path.name}.writable"
-        probe.write_bytes(b"")
-        probe.unlink()
+        ensure_writable(path)
     except OSError as error:
-        raise TrainerError(f"{folder}: cannot write there ({error.strerror})") from None
+        raise TrainerError(f"{path}: cannot be written ({error.strerror or error})") from None
 
 
 class Progress:
