@@ -111,7 +111,8 @@ def check_writable(path: Path, overwrite: bool) -> None:
     try:
         ensure_writable(path)
     except OSError as error:
-        raise TrainerError(f"{path}: cannot be written ({error.strerror or error})") from None
+        raise TrainerError(f"{path.parent}: cannot write {path.name} there "
+                           f"({error.strerror or error})") from None
 
 
 class Progress:
