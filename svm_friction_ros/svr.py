@@ -59,6 +59,7 @@ FORMAT_VERSION = 1
 SOLVERS = ("sparse", "dense")
 BACKENDS = ("clarabel", "osqp")
 DEFAULT_BACKEND = {"sparse": "clarabel", "dense": "osqp"}
+REFINE_MAX_ITER = 2
 DEFAULT_TOL = {"sparse": {"clarabel": 1e-9, "osqp": 1e-8},
                "dense": {"clarabel": 1e-8, "osqp": 1e-6}}   # 1e-9: "InsufficientProgress"
 
@@ -153,6 +154,13 @@ def _qp(P, q, A, lo, up, backend, tol, max_iter):
         st.tol_gap_rel = tol
         st.tol_feas = tol
         st.max_iter = max_iter
+        st.iterative_refinement_max_iter = REFINE_MAX_ITER
+        # Iterative refinement of the KKT solves stays on, capped at 2 steps (default 10).
+        # Measured on the sparse primal, 100,000 samples: 19.6 s CPU with 10, 16.0 s with 2,
+        # with the same optimum and multipliers (|b − b̄| 3.2e-4 vs 3.3e-4); 1 step gives 14.5 s
+        # but 4x worse multipliers, none (20,000 samples) halves the time but 15x worse ones —
+        # and the multipliers are dual_coef_, b̄ of (13) and the form (14).
+        st.iterative_refinement_max_iter = REFINE_MAX_ITER
         # Clarabel's default iterative refinement is kept: on the sparse primal (20,000 samples)
         # it costs 2.6 s CPU against 1.4 s without, but without it the multipliers — and so
         # dual_coef_, b̄ of (13) and the form (14) — are 15x less accurate (|b − b̄| 9e-4) for
