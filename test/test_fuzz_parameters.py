@@ -22,6 +22,14 @@ from sensor_msgs.msg import JointState
 from param_client import ParameterClient
 from ros_harness import CONFIG, RosGraph, RosProbe
 
+
+def private_domain() -> int:
+    """A domain outside the harness's 1..100, so no other test's loop can talk into the exact
+    counts here (101..149; the soak bench uses 150..230)."""
+    import random
+    return random.Random().randint(101, 149)
+
+
 SYSTEM1 = CONFIG / "system1_lugre.yaml"
 STARTUP = 30.0
 
@@ -149,7 +157,7 @@ class Loop:
 
 @pytest.fixture(scope="module")
 def loop(tmp_path_factory):
-    graph = RosGraph(tmp_path_factory.mktemp("fuzz_parameters"))
+    graph = RosGraph(tmp_path_factory.mktemp("fuzz_parameters"), domain_id=private_domain())
     probe = RosProbe(graph, "fuzz_probe")
     try:
         yield Loop(graph, probe)
