@@ -301,16 +301,16 @@ def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, tmp_path):
     once: recorded = published - F."""
     from svm_friction_ros.bag import BagReader, read_joint_states
 
-    bag = tmp_path / "plant"
-    recorder = start_recorder(ros_graph, bag, include_regex="/servo/.*|/diagnostics")
-    plant = ros_graph.start("plant_node", CONFIG / "system1_lugre.yaml", params={"duration": 5.0})
-    wait_for(lambda: "duration reached" in plant.output(), 120.0, what="plant to finish")
-    time.sleep(2.5)  # the plant's next once-a-second diagnostics carry its final count
+    bag, report = tmp_path / "plant", tmp_path / "plant.json"
+    recorder = start_recorder(ros_graph, bag, include_regex="/servo/.*")
+    ros_graph.start("plant_node", CONFIG / "system1_lugre.yaml",
+                    params={"duration": 5.0, "report_file": str(report)})
+    published = wait_for(lambda: end_of_run_report(report), 120.0, what="plant's report")["published"]
+    time.sleep(0.5)
     assert stop(recorder) == 0
     with BagReader(bag) as reader:
         reader.verify()
         series = {topic: read_joint_states(reader, topic) for topic in ("/servo/state", "/servo/friction")}
-        published = max(int(values["published"]) for values in diagnostics_of(reader, "plant_node"))
     for topic, states in series.items():
         samples = list((states.stamp * 1000).round().astype(int))
         first = samples[0]
@@ -319,12 +319,36 @@ def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, tmp_path):
         assert len(samples) > 1000
 
 
-def diagnostics_of(reader, node: str):
-    """The key-value pairs of every recorded /diagnostics status whose name starts with `node`."""
-    for _, array in reader.decoded(["/diagnostics"]):
-        for status in array.status:
-            if status.name.startswith(node):
-                yield {kv.key: kv.value for kv in status.values}
+@pytest.mark.skipif(not (BIN / "plant_node").exists() or not (BIN / "controller_node").exists(),
+                    reason="plant_node / controller_node not installed yet")
+def test_lockstep_plant_every_published_state_is_in_the_bag(ros_graph, tmp_path):
+    """The lockstep plant waits for its controller, so the recorder can be subscribed before the
+    first sample: then the bag holds exactly the plant's published count."""
+    from svm_friction_ros.bag import BagReader, read_joint_states
+
+    bag, report = tmp_path / "lockstep", tmp_path / "plant.json"
+    system = CONFIG / "system1_lugre.yaml"
+    recorder = start_recorder(ros_graph, bag, include_regex="/servo/.*")
+    plant = ros_graph.start("plant_node", system, params={
+        "clock_mode": "lockstep", "duration": 2.0, "report_file": str(report)})
+    wait_recording(recorder, "/servo/state", "/servo/friction")
+    ros_graph.start("controller_node", system, params={"use_sim_time": True})
+    published = wait_for(lambda: end_of_run_report(report), 120.0, what="plant's report")["published"]
+    time.sleep(0.5)
+    assert stop(recorder) == 0
+    with BagReader(bag) as reader:
+        series = {topic: read_joint_states(reader, topic) for topic in ("/servo/state", "/servo/friction")}
+    print(f"lockstep plant published {published}, bag holds {len(series['/servo/state'])}")
+    for states in series.values():
+        assert list((states.stamp * 1000).round().astype(int)) == list(range(published))
+
+
+def end_of_run_report(path: Path) -> dict | None:
+    """The plant's JSON report once it is completely written."""
+    try:
+        return json.loads(path.read_text())
+    except (FileNotFoundError, ValueError):
+        return None
 
 
 if __name__ == "__main__" and sys.argv[1:2] == ["publish"]:
