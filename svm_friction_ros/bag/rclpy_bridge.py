@@ -15,20 +15,31 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSPro
                        ReliabilityPolicy)
 from rclpy.serialization import deserialize_message
 
-from .definitions import DefinitionNotFoundError, split_type_name
+from .definitions import share_directories, split_type_name
 from .metadata import INFINITE_DURATION_NS, duration_nanoseconds, qos_profile_record
 
 _POLICIES = {"history": HistoryPolicy, "reliability": ReliabilityPolicy,
              "durability": DurabilityPolicy, "liveliness": LivelinessPolicy}
 
 
+def _is_interface_package(package: str) -> bool:
+    """Registered in the ament index as a package of ROS interfaces (rosidl_interfaces)."""
+    return any((share / "ament_index" / "resource_index" / "rosidl_interfaces" / package).is_file()
+               for share in share_directories())
+
+
 @lru_cache(maxsize=None)
 def message_class(type_name: str):
-    """The Python class of "pkg/msg/Type"; LookupError when its package is not installed."""
-    package, name = split_type_name(type_name)
+    """The Python class of "pkg/msg/Type"; LookupError when its package is not installed.
+
+    Type names come from bags and from the graph, so only packages the ament index lists as
+    interface packages are imported: a name in a bag never makes an arbitrary module run."""
     try:
+        package, name = split_type_name(type_name)
+        if not _is_interface_package(package):
+            raise LookupError
         return getattr(importlib.import_module(f"{package}.msg"), name)
-    except (ImportError, AttributeError, DefinitionNotFoundError):
+    except (LookupError, ImportError, AttributeError):
         raise LookupError(f"message type {type_name} is not installed") from None
 
 
