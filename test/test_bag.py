@@ -260,6 +260,18 @@ def test_repair_command_reports_in_one_line_without_traceback(tmp_path, bag):
     assert (empty / "empty_0.mcap").exists()  # restored as it was
 
 
+def test_type_names_from_a_bag_import_only_interface_packages():
+    import sys
+
+    from svm_friction_ros.bag.rclpy_bridge import message_class
+
+    assert message_class(TYPE) is JointState
+    for name in ("this/msg/Zen", "antigravity/msg/X", "sensor_msgs/msg/Nope", "../../etc/group"):
+        with pytest.raises(LookupError, match="not installed"):
+            message_class(name)
+    assert "this" not in sys.modules and "antigravity" not in sys.modules
+
+
 def test_topic_filter_patterns_and_hidden_topics():
     selected = TopicFilter(include="/servo/.*", exclude="/servo/friction")
     assert selected("/servo/state") and not selected("/servo/friction") and not selected("/rosout")

@@ -225,15 +225,24 @@ def main(args=None) -> int:
         return 1
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    status = 0
     try:
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.05)
+    except OSError as error:  # disk full, bag folder gone: say so, then close what can be closed
+        node.get_logger().error(f"cannot write the bag: {error}")
+        status = 1
     finally:
-        node.finish()
+        try:
+            node.finish()
+        except OSError as error:
+            node.get_logger().error(f"bag not completed ({error}); `bag_repair` recovers its "
+                                    "complete chunks")
+            status = 1
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return status
 
 
 if __name__ == "__main__":
