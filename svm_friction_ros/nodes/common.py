@@ -104,9 +104,10 @@ def run_node(node_class, args=None) -> None:
     executor = make_executor(node.options.executor)
     executor.add_node(node)
     finished = getattr(node, "finished", None)  # a Future for nodes that can end on their own
+    turn = getattr(node, "spin_once", None) or (lambda ex: ex.spin_once(timeout_sec=0.1))
     try:
         while rclpy.ok() and not (finished is not None and finished.done()):
-            executor.spin_once(timeout_sec=0.1)
+            turn(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

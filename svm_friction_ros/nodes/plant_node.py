@@ -14,11 +14,9 @@ Every message of sample k is stamped with the sample time k·T since the plant s
 from __future__ import annotations
 
 import math
-import threading
 import time
 from typing import NamedTuple
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
 from rclpy.task import Future
@@ -34,8 +32,10 @@ from svm_friction_ros.plant import HardwareOptions, ServoPlant
 
 SYSTEMS = ("lugre", "lugre_nominal", "stribeck")
 CLOCK_MODES = ("realtime", "lockstep")
-REALTIME_LOOPS = ("deadline_thread", "ros_timer")
+REALTIME_LOOPS = ("deadline", "ros_timer")
 DEFAULT_MASS = {"lugre": 0.0022, "lugre_nominal": 0.0022, "stribeck": 0.0026}
+# round trips are measured from the state's publish time, kept for this many recent samples
+PUBLISH_TIME_RING = 256
 # what a recorder must have subscribed to before sample 0, so a bag holds the run from its start
 RECORDED_LOOP_TOPICS = ("/servo/state", "/servo/friction", "/servo/command", "/controller/reference",
                         "/controller/error", "/controller/friction_estimate")
@@ -48,8 +48,7 @@ class ReceivedCommand(NamedTuple):
 
 
 class LoopStatistics:
-    """Per-sample loop figures for a one-second window and for the whole run, thread-safe
-    (the sample clock and the command callback run on different threads). Histograms, not
+    """Per-sample loop figures for a one-second window and for the whole run. Histograms, not
     sample lists, so memory stays constant over long runs."""
 
     COUNTERS = ("samples", "commanded", "fresh", "bad_commands", "watchdog_samples",
@@ -57,7 +56,6 @@ class LoopStatistics:
     HISTOGRAMS = ("period", "jitter", "round_trip")
 
     def __init__(self):
-        self._lock = threading.Lock()
         self._window = self._new_window()
         self.total = self._new_window()
         self.published = 0
@@ -72,33 +70,35 @@ class LoopStatistics:
     def sample(self, period_ns: int | None, target_ns: int, commanded: bool, fresh: bool,
                watchdog: bool, command_age: int) -> None:
         """One integrated interval; `commanded`: a command had arrived at all by then."""
-        with self._lock:
-            window = self._window
-            window["samples"] += 1
-            window["commanded"] += commanded
-            window["fresh"] += fresh
-            window["watchdog_samples"] += watchdog
-            if period_ns is not None:
-                window["period"].add(period_ns)
-                window["jitter"].add(abs(period_ns - target_ns))
-            self.max_command_age_samples = max(self.max_command_age_samples, command_age)
+        window = self._window
+        window["samples"] += 1
+        window["commanded"] += commanded
+        window["fresh"] += fresh
+        window["watchdog_samples"] += watchdog
+        if period_ns is not None:
+            window["period"].add(period_ns)
+            window["jitter"].add(abs(period_ns - target_ns))
+        self.max_command_age_samples = max(self.max_command_age_samples, command_age)
 
     def count(self, name: str) -> None:
-        with self._lock:
-            self._window[name] += 1
+        self._window[name] += 1
 
     def round_trip(self, duration_ns: int) -> None:
-        with self._lock:
-            self._window["round_trip"].add(duration_ns)
+        self._window["round_trip"].add(duration_ns)
+
+    def restart(self) -> None:
+        """Forget everything so far: the run's figures then cover the controlled part only,
+        not the seconds before a controller connected."""
+        self._window, self.total = self._new_window(), self._new_window()
+        self.max_command_age_samples = 0
 
     def roll_window(self) -> dict:
         """Close the current window: add it to the run totals and return it."""
-        with self._lock:
-            window, self._window = self._window, self._new_window()
-            for name in self.COUNTERS:
-                self.total[name] += window[name]
-            for name in self.HISTOGRAMS:
-                window[name].merge_into(self.total[name])
+        window, self._window = self._window, self._new_window()
+        for name in self.COUNTERS:
+            self.total[name] += window[name]
+        for name in self.HISTOGRAMS:
+            window[name].merge_into(self.total[name])
         return window
 
     @staticmethod
@@ -145,11 +145,12 @@ class PlantNode(Node):
 
         self.stats = LoopStatistics()
         self._latest: ReceivedCommand | None = None
+        self._publish_ns = [0] * PUBLISH_TIME_RING
         self._watchdog_tripped = False
         self._start_ns = 0
         self._window_start_ns = time.monotonic_ns()
         self._running = True
-        self._loop_thread = None
+        self._next_deadline_ns = None   # realtime "deadline" clock, once started
         self._cache_timeouts()
         self.add_post_set_parameters_callback(lambda _parameters: self._cache_timeouts())
         self.create_timer(1.0, self._publish_diagnostics)
@@ -219,9 +220,10 @@ class PlantNode(Node):
         self.declare_parameter("duration", 0.0,
                                describe("stop after this much sample time [s] (0: run until stopped)",
                                         low=0.0, high=1e6, read_only=True))
-        self.declare_parameter("realtime_loop", "deadline_thread",
-                               describe("sample clock: a thread sleeping to absolute deadlines, or a "
-                                        "rclpy timer (the naive baseline)", read_only=True,
+        self.declare_parameter("realtime_loop", "deadline",
+                               describe("sample clock: the node's one thread serving callbacks until "
+                                        "each absolute deadline, or a rclpy timer (the naive "
+                                        "baseline)", read_only=True,
                                         choices=REALTIME_LOOPS))
         self.declare_parameter("start_gate_node", "",
                                describe("start sample 0 only once the node of this name (the "
@@ -263,6 +265,7 @@ class PlantNode(Node):
         msg.position[0] = position
         msg.velocity[0] = velocity
         msg.effort[0] = applied_torque
+        self._publish_ns[plant.sample_index % PUBLISH_TIME_RING] = time.monotonic_ns()
         self._state_pub.publish(msg)
         friction = self._friction_msg
         friction.header.stamp = stamp
@@ -286,14 +289,17 @@ class PlantNode(Node):
                                    throttle_duration_sec=1.0)
             torque = 0.0
         command = ReceivedCommand(index, torque, received_ns)
+        if self._latest is None:
+            self.stats.restart()
+            self.get_logger().info(f"first command (for sample {index}): loop statistics start now")
         self._latest = command
         if self.clock_mode == "lockstep":
             if index == self._plant.sample_index and self._awaiting_since_ns is not None:
                 self._lockstep_step(torque)
             return
-        deadline_ns = self._start_ns + index * self._period_ns
-        if 0 <= index <= self._plant.sample_index:
-            self.stats.round_trip(received_ns - deadline_ns)
+        newest = self._plant.sample_index
+        if 0 <= newest - index < PUBLISH_TIME_RING:
+            self.stats.round_trip(received_ns - self._publish_ns[index % PUBLISH_TIME_RING])
 
     # --- realtime -----------------------------------------------------------------------------
 
@@ -304,28 +310,27 @@ class PlantNode(Node):
             self._last_tick_ns = self._start_ns
             self._timer = self.create_timer(self._period_ns * 1e-9, self._timer_tick)
         else:
-            self._loop_thread = threading.Thread(target=self._deadline_loop, name="sample_clock",
-                                                 daemon=True)
-            self._loop_thread.start()
+            reduce_timer_slack()
+            self._previous_ns = self._start_ns
+            self._next_deadline_ns = self._start_ns + self._period_ns
 
-    def _deadline_loop(self) -> None:
-        """Sleep to each absolute deadline t0 + k·T (no drift), then run sample k; a late
-        sample runs at once, so the sample time stays locked to the wall clock."""
-        reduce_timer_slack()
-        previous_ns = self._start_ns
-        while self._running and rclpy.ok(context=self.context):
-            deadline_ns = self._start_ns + (self._plant.sample_index + 1) * self._period_ns
-            remaining_ns = deadline_ns - time.monotonic_ns()
-            if remaining_ns > 0:
-                time.sleep(remaining_ns * 1e-9)
-            now_ns = time.monotonic_ns()
-            try:
-                self._realtime_sample(now_ns, now_ns - previous_ns)
-            except Exception:
-                if rclpy.ok(context=self.context):
-                    raise
-                return  # SIGINT shut the context down between our check and the publish
-            previous_ns = now_ns
+    def spin_once(self, executor) -> None:
+        """One turn of the node's only thread. With the deadline clock: serve callbacks (the
+        commands) until the next absolute deadline t0 + k·T, then run the sample. No drift, and
+        a late sample runs at once, so sample time stays locked to the wall clock. One thread,
+        not a clock thread beside the executor: measured, handing the GIL between the two cost
+        more than the wake-up precision gained (bench/bench_loop.py)."""
+        if self._next_deadline_ns is None or not self._running:
+            executor.spin_once(timeout_sec=0.1)
+            return
+        remaining_ns = self._next_deadline_ns - time.monotonic_ns()
+        if remaining_ns > 0:
+            executor.spin_once(timeout_sec=remaining_ns * 1e-9)
+            return
+        now_ns = time.monotonic_ns()
+        self._realtime_sample(now_ns, now_ns - self._previous_ns)
+        self._previous_ns = now_ns
+        self._next_deadline_ns += self._period_ns
 
     def _timer_tick(self) -> None:
         now_ns = time.monotonic_ns()
@@ -420,8 +425,6 @@ class PlantNode(Node):
     def stop(self) -> None:
         """Stop the sample clock and write the run's figures (after the last window rolled)."""
         self._running = False
-        if self._loop_thread is not None:
-            self._loop_thread.join(timeout=1.0)
         self.stats.roll_window()
         report = self.run_figures()
         report.update(self.stats.counters())
