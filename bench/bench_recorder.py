@@ -30,7 +30,8 @@ BIN = Path(sys.executable).parent
 
 
 def ros_env() -> dict:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(random.randint(101, 200)),
+    """Domains 101..149: tests use 1..100 and the soak 150..230, so none of them is shared."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(random.randint(101, 149)),
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     return env

@@ -303,10 +303,11 @@ def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, tmp_path):
 
     bag, report = tmp_path / "plant", tmp_path / "plant.json"
     recorder = start_recorder(ros_graph, bag, include_regex="/servo/.*")
-    ros_graph.start("plant_node", CONFIG / "system1_lugre.yaml",
-                    params={"duration": 5.0, "report_file": str(report)})
+    plant = ros_graph.start("plant_node", CONFIG / "system1_lugre.yaml",
+                            params={"duration": 5.0, "report_file": str(report)})
     published = wait_for(lambda: end_of_run_report(report), 120.0, what="plant's report")["published"]
-    time.sleep(0.5)
+    wait_for(lambda: not plant.alive(), 30.0, what="plant to hand over its last samples and exit")
+    time.sleep(0.3)
     assert stop(recorder) == 0
     with BagReader(bag) as reader:
         reader.verify()
@@ -334,7 +335,8 @@ def test_lockstep_plant_every_published_state_is_in_the_bag(ros_graph, tmp_path)
     wait_recording(recorder, "/servo/state", "/servo/friction")
     ros_graph.start("controller_node", system, params={"use_sim_time": True})
     published = wait_for(lambda: end_of_run_report(report), 120.0, what="plant's report")["published"]
-    time.sleep(0.5)
+    wait_for(lambda: not plant.alive(), 30.0, what="plant to hand over its last samples and exit")
+    time.sleep(0.3)
     assert stop(recorder) == 0
     with BagReader(bag) as reader:
         series = {topic: read_joint_states(reader, topic) for topic in ("/servo/state", "/servo/friction")}
