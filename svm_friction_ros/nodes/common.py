@@ -96,17 +96,21 @@ def run_node(node_class, args=None) -> None:
     not return when the context is shut down (measured: SIGINT leaves it busy-looping), while
     spin_once raises ExternalShutdownException as it should.
     """
-    # SIGINT and SIGTERM raise KeyboardInterrupt instead of shutting the context down at once,
-    # so the node can still hand its last samples to the recorder before it exits
+    # SIGINT and SIGTERM only ask the loop to stop, instead of shutting the context down at
+    # once, so the node can still hand its last samples to the recorder before it exits. A flag,
+    # not KeyboardInterrupt: the signal is mostly delivered inside a callback, where the C++
+    # EventsExecutor catches and logs the exception, and the node would never stop.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    stop_requested = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop_requested.append(True))
     node = node_class()
     executor = make_executor(node.options.executor)
     executor.add_node(node)
     finished = getattr(node, "finished", None)  # a Future for nodes that can end on their own
     turn = getattr(node, "spin_once", None) or (lambda ex: ex.spin_once(timeout_sec=0.1))
     try:
-        while rclpy.ok() and not (finished is not None and finished.done()):
+        while rclpy.ok() and not stop_requested and not (finished is not None and finished.done()):
             turn(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
