@@ -158,28 +158,29 @@ class PlayerNode(Node):
         if not (self._wait_for_subscribers() and self._wait(self._options["start_delay"])):
             return
         start = self._bag.start_time + int(self._options["start_offset"] * 1e9)
-        while not self._stop.is_set():
-            self._play_once(start)
-            if not self._options["loop"]:
-                break
+        while self._play_once(start) and self._options["loop"] and not self._stop.is_set():
+            pass
 
-    def _play_once(self, start: int) -> None:
+    def _play_once(self, start: int) -> bool:
+        """One pass from bag time `start`; False if there was nothing to play."""
         next_tick = start
         messages = self._bag.messages(self._topic_publishers, start_time=start)
         first = next(messages, None)
         if first is None:
-            return
+            self.get_logger().warning(f"nothing to play after the start offset in {self._bag.path}")
+            return False
         self._timeline.start(start)  # after the first chunk is read, so it does not delay the start
         for message in itertools.chain([first], messages):
             while self._clock_period_ns and next_tick <= message.log_time:
                 if not self._wait(self._timeline.seconds_until(next_tick)):
-                    return
+                    return True
                 self._clock_publisher.publish(Clock(clock=_time_msg(next_tick)))
                 next_tick += self._clock_period_ns
             if not self._wait(self._timeline.seconds_until(message.log_time)):
-                return
+                return True
             self._topic_publishers[message.topic].publish(message.data)
             self.published += 1
+        return True
 
     def wait_for_acknowledgements(self, timeout: float = 5.0) -> None:
         for publisher in self._topic_publishers.values():
