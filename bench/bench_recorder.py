@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -29,9 +28,8 @@ REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
 
-def ros_env() -> dict:
-    """Domains 101..149: tests use 1..100 and the soak 150..230, so none of them is shared."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(random.randint(101, 149)),
+def ros_env(domain_id: int) -> dict:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id),
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     return env
@@ -52,8 +50,10 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--chunk-size", type=int, default=256 * 1024)
     parser.add_argument("--kill", action="store_true", help="SIGKILL the recorder, then repair")
+    parser.add_argument("--domain-id", type=int, default=231,
+                        help="default 231: tests use 1..149 and the soak 150..230, so none is shared")
     args = parser.parse_args()
-    env, work = ros_env(), Path(tempfile.mkdtemp(prefix="bench_recorder_"))
+    env, work = ros_env(args.domain_id), Path(tempfile.mkdtemp(prefix="bench_recorder_"))
     bag, log = work / "bench", work / "recorder.log"
     count = int(args.rate * args.duration)
     with open(log, "wb") as log_file:
