@@ -1,5 +1,6 @@
 """Plant and controller as real processes on an isolated ROS graph: the loop, live parameters,
 lockstep determinism, the watchdog and the plant going away."""
+import json
 import math
 import signal
 
@@ -275,3 +276,15 @@ def test_a_new_model_is_swapped_in_and_a_bad_one_refused(ros_graph, ros_probe, t
     ros_probe.spin_until(lambda: estimates, 5.0, "a friction estimate")
     assert estimates[0].velocity[0] == 0.4
     assert estimates[0].effort[0] == pytest.approx(model.predict_one(0.4), abs=1e-12)
+
+
+@pytest.mark.parametrize("executable", ["plant_node", "controller_node"])
+def test_sigint_stops_a_node_cleanly_and_writes_its_report(ros_graph, ros_probe, tmp_path, executable):
+    diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
+    report = tmp_path / "report.json"
+    node = ros_graph.start(executable, SYSTEM1, params={"report_file": str(report)})
+    ros_probe.spin_until(lambda: diagnostics, STARTUP, f"{executable} running")
+    node.send_signal(signal.SIGINT)
+    wait_for(lambda: not node.alive(), 5.0, what=f"{executable} to stop on SIGINT")
+    assert node.proc.returncode == 0, node.output()
+    assert json.loads(report.read_text())["node"] == executable
