@@ -38,14 +38,17 @@ VARIANTS = {
     "fifo_timer": ("events_timer + SCHED_FIFO 50 for every thread of both nodes",
                    {"executor": "events", "realtime_loop": "ros_timer", "qos.reliability": "reliable",
                     "realtime_priority": 50}),
-    "fifo": ("events + SCHED_FIFO 50 for every thread of both nodes",
+    "fifo": ("events + SCHED_FIFO 50 for every thread of both nodes (skip after an overrun)",
              {"executor": "events", "realtime_loop": "deadline", "qos.reliability": "reliable",
               "realtime_priority": 50}),
+    "fifo_catch_up": ("fifo, but the deadline clock runs missed samples at once after an overrun",
+                      {"executor": "events", "realtime_loop": "deadline", "qos.reliability": "reliable",
+                       "realtime_priority": 50, "realtime_overrun": "catch_up"}),
     "fifo_pinned": ("fifo + plant on CPU 0, controller on CPU 1",
                     {"executor": "events", "realtime_loop": "deadline", "qos.reliability": "reliable",
                      "realtime_priority": 50, "cpu": {"plant_node": 0, "controller_node": 1}}),
 }
-PLANT_ONLY = {"realtime_loop"}
+PLANT_ONLY = {"realtime_loop", "realtime_overrun"}
 WARMUP = 5.0  # s before the first RSS sample: imports and DDS discovery settle
 
 
@@ -156,7 +159,8 @@ def print_table(results: dict, duration: float) -> None:
                ("rtt p50", lambda p: p.get("round_trip_p50_us", math.nan)),
                ("rtt p99", lambda p: p.get("round_trip_p99_us", math.nan)),
                ("rtt max", lambda p: p.get("round_trip_max_us", math.nan)),
-               ("wdog", lambda p: p.get("watchdog_samples", math.nan))]
+               ("wdog", lambda p: p.get("watchdog_samples", math.nan)),
+               ("overrun", lambda p: p.get("overruns", math.nan))]
     print(f"\nrealtime, {duration:g} s per variant (times in µs; rtt = command receive − state "
           "publish, in the plant; jit = |period − 1 ms|)")
     print(f"{'variant':<12}" + "".join(f"{c:>9}" for c, _ in columns)

@@ -33,6 +33,7 @@ from svm_friction_ros.plant import HardwareOptions, ServoPlant
 SYSTEMS = ("lugre", "lugre_nominal", "stribeck")
 CLOCK_MODES = ("realtime", "lockstep")
 REALTIME_LOOPS = ("deadline", "ros_timer")
+OVERRUN_POLICIES = ("skip", "catch_up")
 DEFAULT_MASS = {"lugre": 0.0022, "lugre_nominal": 0.0022, "stribeck": 0.0026}
 # round trips are measured from the state's publish time, kept for this many recent samples
 PUBLISH_TIME_RING = 256
@@ -52,7 +53,7 @@ class LoopStatistics:
     sample lists, so memory stays constant over long runs."""
 
     COUNTERS = ("samples", "commanded", "fresh", "bad_commands", "watchdog_samples",
-                "lockstep_timeouts")
+                "lockstep_timeouts", "overruns")
     HISTOGRAMS = ("period", "jitter", "round_trip")
 
     def __init__(self):
@@ -151,6 +152,7 @@ class PlantNode(Node):
         self._window_start_ns = time.monotonic_ns()
         self._running = True
         self._next_deadline_ns = None   # realtime "deadline" clock, once started
+        self._overrun = p("realtime_overrun")
         self._cache_timeouts()
         self.add_post_set_parameters_callback(lambda _parameters: self._cache_timeouts())
         self.create_timer(1.0, self._publish_diagnostics)
@@ -225,12 +227,17 @@ class PlantNode(Node):
                                         "each absolute deadline, or a rclpy timer (the naive "
                                         "baseline)", read_only=True,
                                         choices=REALTIME_LOOPS))
+        self.declare_parameter("realtime_overrun", "skip",
+                               describe("deadline clock after a missed period: skip (resume from "
+                                        "now) or catch_up (run the missed samples at once)",
+                                        read_only=True, choices=OVERRUN_POLICIES))
         self.declare_parameter("start_gate_node", "",
                                describe("start sample 0 only once the node of this name (the "
                                         "recorder, or its <name>_… helper node) subscribes to "
                                         "every loop topic ('': at once)",
                                         read_only=True))
-        for name, choices in (("clock_mode", CLOCK_MODES), ("realtime_loop", REALTIME_LOOPS)):
+        for name, choices in (("clock_mode", CLOCK_MODES), ("realtime_loop", REALTIME_LOOPS),
+                              ("realtime_overrun", OVERRUN_POLICIES)):
             check_choice(name, self._value(name), choices)
         self.options = declare_loop_parameters(self)
 
@@ -291,6 +298,7 @@ class PlantNode(Node):
         command = ReceivedCommand(index, torque, received_ns)
         if self._latest is None:
             self.stats.restart()
+            self._window_start_ns = received_ns
             self.get_logger().info(f"first command (for sample {index}): loop statistics start now")
         self._latest = command
         if self.clock_mode == "lockstep":
@@ -316,10 +324,13 @@ class PlantNode(Node):
 
     def spin_once(self, executor) -> None:
         """One turn of the node's only thread. With the deadline clock: serve callbacks (the
-        commands) until the next absolute deadline t0 + k·T, then run the sample. No drift, and
-        a late sample runs at once, so sample time stays locked to the wall clock. One thread,
-        not a clock thread beside the executor: measured, handing the GIL between the two cost
-        more than the wake-up precision gained (bench/bench_loop.py)."""
+        commands) until the next absolute deadline t0 + k·T, then run the sample; no drift.
+        After an overrun (a whole period missed) `realtime_overrun` decides: `skip` resumes the
+        clock from now, so a machine that froze froze the emulated physics too, and the loop
+        stays closed; `catch_up` runs the missed samples at once, keeping sample time locked to
+        the wall clock but open-loop for their duration (measured: about 10 % fewer fresh
+        commands on a loaded machine, bench/bench_loop.py). One thread, not a clock thread
+        beside the executor: measured, handing the GIL between the two cost more than it gave."""
         if self._next_deadline_ns is None or not self._running:
             executor.spin_once(timeout_sec=0.1)
             return
@@ -331,6 +342,10 @@ class PlantNode(Node):
         self._realtime_sample(now_ns, now_ns - self._previous_ns)
         self._previous_ns = now_ns
         self._next_deadline_ns += self._period_ns
+        if now_ns - self._next_deadline_ns > 0 and self._overrun == "skip":
+            # a whole period missed (the process was not scheduled): resume the clock from now
+            self.stats.count("overruns")
+            self._next_deadline_ns = now_ns + self._period_ns
 
     def _timer_tick(self) -> None:
         now_ns = time.monotonic_ns()
