@@ -97,8 +97,9 @@ def parse_arguments(argv=None) -> argparse.Namespace:
     parser.add_argument("--domain-id", type=int, default=0, help="ROS_DOMAIN_ID (0-101)")
     parser.add_argument("--discovery", choices=("localhost", "subnet"), default="localhost")
     parser.add_argument("--realtime-priority", type=int, default=50, metavar="0-99",
-                        help="SCHED_FIFO priority of plant and controller (0: normal scheduling); "
-                             "measured to keep the 1 kHz loop fresh on a loaded machine")
+                        help="SCHED_FIFO priority of plant and controller in realtime mode (0: "
+                             "normal scheduling); measured to keep the 1 kHz loop fresh on a "
+                             "loaded machine")
     parser.add_argument("--param", action="append", default=[], metavar="NODE:NAME:=VALUE",
                         help="extra parameter, e.g. controller_node:kp:=8.0 (repeatable)")
     args = parser.parse_args(argv)
@@ -116,7 +117,10 @@ def parse_arguments(argv=None) -> argparse.Namespace:
 
 def node_parameters(args, node: str, report: Path) -> list[str]:
     """The `-p name:=value` overrides on top of the system's parameter file."""
-    values = {"report_file": str(report), "realtime_priority": str(args.realtime_priority)}
+    # lockstep runs flat out: FIFO priority there would starve the recorder (measured: a third of
+    # the samples missing from the bag), and a lockstep loop has no deadline to keep anyway
+    priority = args.realtime_priority if args.clock_mode == "realtime" else 0
+    values = {"report_file": str(report), "realtime_priority": str(priority)}
     if node == "plant_node":
         values.update({"clock_mode": args.clock_mode, "duration": repr(args.duration)})
         if args.record:

@@ -20,10 +20,10 @@ def test_short_pipeline_records_trains_compensates_and_reports(tmp_path):
          "--clock-mode", "lockstep", "--out", str(tmp_path), "--domain-id", str(domain)],
         env=isolated_ros_env(domain), capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    for run in RUNS:
+    for run in RUNS:  # nothing lost: states 0..4000, and one answer to each
         with BagReader(tmp_path / run / "bag") as bag:
-            assert bag.topics["/servo/state"].message_count >= 4000
-            assert bag.topics["/servo/command"].message_count >= 4000
+            for topic in ("/servo/state", "/servo/friction", "/servo/command", "/controller/error"):
+                assert bag.topics[topic].message_count == 4001, (run, topic)
     SplineSVR.load(tmp_path / "system1_model.json")
     rms = {row.run: row.rms_position_error for row in read_metrics_csv(tmp_path / "report" / "metrics.csv")}
     assert set(rms) == set(RUNS)
