@@ -7,7 +7,6 @@ literal (α, α*) variables solved by a different solver (Clarabel interior poin
 code path of the module (OSQP on (β, α))."""
 import json
 import pickle
-import time
 
 import clarabel
 import numpy as np
@@ -277,26 +276,13 @@ def test_bad_inputs_and_unfitted():
     assert m.predict(np.zeros((3, 1))).shape == (3,)
 
 
-def test_predict_one_is_fast_for_a_large_model():
-    """O(log n) scalar path: a 200,000-knot spline costs about what a 10-knot one does."""
-    def model(n):
-        z = np.linspace(0.0, 2.4, n)
-        doc = _synthetic_doc(z)
-        return SplineSVR._from_dict(doc, ModelFileError)
-
-    times = {}
-    for n in (10, 200_000):
-        m = model(n)
-        xs = np.random.default_rng(0).uniform(-1.3, 1.3, 20_000).tolist()
-        f = m.predict_one
-        lap = []
-        for x in xs:
-            t0 = time.perf_counter_ns()
-            f(x)
-            lap.append(time.perf_counter_ns() - t0)
-        times[n] = np.percentile(lap, 50) / 1e3
-    assert times[200_000] < 20.0                     # µs, generous for a loaded 2-core machine
-    assert times[200_000] < 4 * times[10] + 1.0
+def test_predict_one_agrees_with_predict_on_a_large_model():
+    """The scalar path (bisection + cubic) on a 200,000-knot spline, inside and beyond the knots;
+    its speed is measured by bench/bench_svr.py, not asserted here."""
+    z = np.linspace(0.0, 2.4, 200_000)
+    m = SplineSVR._from_dict(_synthetic_doc(z), ModelFileError)
+    xs = np.random.default_rng(0).uniform(-1.5, 1.5, 2_000)
+    np.testing.assert_allclose([m.predict_one(x) for x in xs], m.predict(xs), rtol=0, atol=1e-12)
 
 
 # ---------------------------------------------------------------------------------- model file
