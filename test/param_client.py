@@ -7,6 +7,8 @@ The requests are the same `rcl_interfaces` SetParameters / GetParameters / ListP
 """
 from __future__ import annotations
 
+import time
+
 from rcl_interfaces.srv import GetParameters, ListParameters, SetParameters
 from rclpy.parameter import Parameter, parameter_value_to_python
 
@@ -21,6 +23,7 @@ def parameter(name: str, value) -> Parameter:
 class ParameterClient:
     def __init__(self, probe, node_name: str, timeout: float = 30.0):
         self.probe, self.node_name = probe, node_name
+        self.slowest = 0.0   # seconds, the longest call so far
         node = probe.node
         self._set = node.create_client(SetParameters, f"/{node_name}/set_parameters")
         self._get = node.create_client(GetParameters, f"/{node_name}/get_parameters")
@@ -29,19 +32,21 @@ class ParameterClient:
             probe.spin_until(client.service_is_ready, timeout, f"{client.srv_name} ready")
 
     def _call(self, client, request, timeout: float):
+        started = time.monotonic()
         future = client.call_async(request)
         self.probe.spin_until(future.done, timeout, f"{client.srv_name} response")
+        self.slowest = max(self.slowest, time.monotonic() - started)
         return future.result()
 
-    def set(self, values: dict, timeout: float = 10.0) -> list:
+    def set(self, values: dict, timeout: float = 30.0) -> list:
         request = SetParameters.Request(
             parameters=[parameter(k, v).to_parameter_msg() for k, v in values.items()])
         return list(self._call(self._set, request, timeout).results)
 
-    def get(self, names, timeout: float = 10.0) -> dict:
+    def get(self, names, timeout: float = 30.0) -> dict:
         names = list(names)
         response = self._call(self._get, GetParameters.Request(names=names), timeout)
         return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
 
-    def names(self, timeout: float = 10.0) -> list[str]:
+    def names(self, timeout: float = 30.0) -> list[str]:
         return list(self._call(self._list, ListParameters.Request(), timeout).result.names)

@@ -20,7 +20,7 @@ import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -156,6 +156,7 @@ def controller(tmp_path_factory):
 
 
 @settings(max_examples=12, deadline=None, database=None,
+          phases=[Phase.explicit, Phase.reuse, Phase.generate, Phase.shrink],
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(sequence=st.lists(STATE, min_size=1, max_size=25))
 def test_every_bad_state_is_counted_and_only_good_ones_get_their_exact_torque(controller, sequence):

@@ -50,15 +50,44 @@ def recorder_counts(diagnostics) -> dict:
     return {}
 
 
+def states_per_chunk(damaged: Path, topic: str) -> int:
+    """The most messages of `topic` that one complete chunk of the killed recording held."""
+    from mcap.records import Channel, Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    most, channel_ids = 0, set()
+    with open(damaged, "rb") as stream:
+        try:
+            for record in StreamReader(stream, emit_chunks=True).records:
+                if isinstance(record, Channel) and record.topic == topic:
+                    channel_ids.add(record.id)
+                if isinstance(record, Chunk):
+                    inner = breakup_chunk(record, validate_crc=True)
+                    channel_ids |= {r.id for r in inner if isinstance(r, Channel) and r.topic == topic}
+                    most = max(most, sum(isinstance(r, Message) and r.channel_id in channel_ids
+                                         for r in inner))
+        except Exception:   # the killed end of the file
+            pass
+    return most
+
+
 # --- recorder SIGKILL during a realtime run -----------------------------------------------------
 
 def test_recorder_sigkill_mid_run_loses_at_most_one_chunk_of_the_plants_samples(
         ros_graph, ros_probe, tmp_path):
+    """The plant is frozen (SIGSTOP) just before the kill, so that "published by the kill" is
+    exact on a loaded machine: the newest state the probe receives (reliable) once the stream has
+    stopped. The recorder is killed with all of those taken from DDS or in flight to it; the
+    repaired bag must end at most one chunk short of them. Then the plant runs on and stops."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
     from svm_friction_ros.bag import BagReader, read_joint_states
 
     chunk_size = 16 * 1024
     bag, report = tmp_path / "killed_run", tmp_path / "plant_report.json"
     diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
+    states = ros_probe.collect(JointState, "/servo/state",
+                               QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
     recorder = ros_graph.start("recorder_node", params={
         "output": str(bag), "chunk_size": chunk_size, "discovery_period": 0.05,
         "exclude_regex": "/(rosout|parameter_events)"})
@@ -67,8 +96,21 @@ def test_recorder_sigkill_mid_run_loses_at_most_one_chunk_of_the_plants_samples(
     plant = ros_graph.start("plant_node", SYSTEM1, params={"report_file": str(report)})
     ros_probe.spin_until(lambda: recorder_counts(diagnostics).get("/servo/state", 0) > 2000, STARTUP,
                          "2 s of the loop recorded")
-    killed_at_ns = time.time_ns()
-    recorder.stop(signal.SIGKILL)
+    plant.send_signal(signal.SIGSTOP)
+    try:
+        seen = [-1]
+
+        def stream_stopped():
+            newest = max(stamp_ns(m) for m in states[-20:])
+            stopped = newest == seen[0]
+            seen[0] = newest
+            return stopped
+        ros_probe.spin_until(lambda: (ros_probe.spin_for(0.3), stream_stopped())[1], 20.0,
+                             "the frozen plant's stream to end")
+        published_by_kill = seen[0] // 1_000_000 + 1       # samples 0..k
+        recorder.stop(signal.SIGKILL)
+    finally:
+        plant.send_signal(signal.SIGCONT)
     ros_probe.spin_for(0.3)
     assert plant.stop() == 0
     published = json.loads(report.read_text())["published"]
@@ -81,22 +123,18 @@ def test_recorder_sigkill_mid_run_loses_at_most_one_chunk_of_the_plants_samples(
     chunks = int(kept.group(2))
     with BagReader(bag) as reader:
         reader.verify()
-        states = read_joint_states(reader, "/servo/state")
-    samples = np.round(states.stamp * 1000).astype(np.int64)
+        recovered = read_joint_states(reader, "/servo/state")
+    samples = np.round(recovered.stamp * 1000).astype(np.int64)
     first, last = int(samples.min()), int(samples.max())
     # gap-free: every sample from the first recorded one to the last is there exactly once
     assert sorted(samples.tolist()) == list(range(first, last + 1))
-    # the plant's sample clock runs with the wall clock; its start in wall time is the smallest
-    # (receive time − sample time) of the recorded states (latency ≥ 0)
-    plant_start_ns = int(np.min(states.log_time - samples * 1_000_000))
-    published_by_kill = min((killed_at_ns - plant_start_ns) // 1_000_000 + 1, published)
     lost = published_by_kill - last - 1
-    per_chunk = len(samples) / chunks   # /servo/state samples per chunk (all topics share chunks)
-    in_queue = 10 + 2   # recorder poll period 10 ms at 1 kHz, plus 2 samples of clock estimate
-    print(f"recorder SIGKILL mid-run: plant published {published} states in all, {published_by_kill} "
-          f"by the kill; bag recovered {len(samples)} (samples {first}..{last}) in {chunks} chunks "
-          f"of {chunk_size} B; lost to the kill {lost} (one chunk holds ~{per_chunk:.0f} states)")
-    assert -2 <= lost <= math.ceil(per_chunk) + in_queue
+    per_chunk = states_per_chunk(next(bag.glob("*.mcap.damaged")), "/servo/state")
+    print(f"recorder SIGKILL mid-run: plant published {published_by_kill} states by the kill "
+          f"({published} in all); bag recovered {len(samples)} (samples {first}..{last}) in {chunks} "
+          f"chunks of {chunk_size} B; lost to the kill {lost} (a chunk held at most {per_chunk} states)")
+    assert published_by_kill <= published
+    assert 0 <= lost <= per_chunk
 
 
 # --- bad model files offered to a running controller -----------------------------------------

@@ -14,9 +14,10 @@ import math
 import string
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from param_client import ParameterClient
@@ -39,6 +40,7 @@ NON_FINITE = st.sampled_from([math.nan, math.inf, -math.inf])
 NOT_POSITIVE = st.one_of(st.sampled_from([0.0, -0.0, -math.inf, math.nan]),
                          st.floats(max_value=0.0, allow_nan=False))
 HUGE = st.floats(min_value=1e6, max_value=1.7e308)
+INT64 = st.integers(-2**63, 2**63 - 1)   # what a ROS integer parameter can hold
 TEXT = st.text(string.ascii_letters + string.digits + "_-./ ", max_size=12)
 INT_ARRAY = st.lists(st.integers(-10**6, 10**6), min_size=1, max_size=4)
 DOUBLE_ARRAY = st.lists(st.floats(allow_nan=False, allow_infinity=False, width=64), min_size=1,
@@ -52,7 +54,7 @@ def wrong_type_for_double():
 
 
 def wrong_type_for_string():
-    return st.one_of(st.floats(allow_nan=True), st.booleans(), st.integers(), INT_ARRAY, DOUBLE_ARRAY,
+    return st.one_of(st.floats(allow_nan=True), st.booleans(), INT64, INT_ARRAY, DOUBLE_ARRAY,
                      STRING_ARRAY)
 
 
@@ -83,9 +85,11 @@ READ_ONLY_PLANT = {"system": st.sampled_from(["lugre", "stribeck", "lugre_nomina
 
 
 def out_of_range(low, high):
+    """Outside [low, high] by more than rclpy's relative tolerance at the edges (1e-6: values
+    that close to a bound count as on it)."""
     return st.one_of(NOT_POSITIVE, NON_FINITE, HUGE,
-                     st.floats(min_value=0.0, max_value=low, exclude_min=True, exclude_max=True),
-                     st.floats(min_value=high, max_value=1.7e308, exclude_min=True))
+                     st.floats(min_value=0.0, max_value=low * (1 - 1e-5), exclude_min=True),
+                     st.floats(min_value=high * (1 + 1e-5), max_value=1.7e308))
 
 
 def controller_bad_value():
@@ -126,7 +130,7 @@ UNDECLARED = st.from_regex(r"\A[a-z][a-z0-9_]{0,10}(\.[a-z][a-z0-9_]{0,8})?\Z")
 
 def unknown_name(declared):
     return st.tuples(UNDECLARED.filter(lambda n: n not in declared),
-                     st.one_of(st.floats(), TEXT, st.booleans(), st.integers(), INT_ARRAY))
+                     st.one_of(st.floats(), TEXT, st.booleans(), INT64, INT_ARRAY))
 
 
 # --- one running graph for the module -----------------------------------------------------------
@@ -134,8 +138,11 @@ def unknown_name(declared):
 class Loop:
     def __init__(self, graph, probe):
         self.graph, self.probe = graph, probe
-        self.states = probe.collect(JointState, "/servo/state")
-        self.commands = probe.collect(JointState, "/servo/command")
+        # best effort, depth 1: the probe only counts, and a backlog of 1 kHz messages in its
+        # single-threaded executor would delay the service responses it waits for
+        newest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.states = probe.collect(JointState, "/servo/state", newest)
+        self.commands = probe.collect(JointState, "/servo/command", newest)
         self.nodes = {"controller_node": graph.start("controller_node", SYSTEM1),
                       "plant_node": graph.start("plant_node", SYSTEM1)}
         probe.spin_until(lambda: len(self.commands) > 200, STARTUP, "commands flowing")
@@ -166,7 +173,11 @@ def loop(tmp_path_factory):
         graph.close()
 
 
-FUZZ = settings(max_examples=60, deadline=None, derandomize=False, database=None,
+# no "explain" phase (its tracer trips over rclpy's C callbacks: SystemError) and no shrinking:
+# the examples are small already, and replaying a timed-out example against a starved machine
+# many times would take minutes
+FUZZ = settings(max_examples=60, deadline=None, database=None,
+                phases=[Phase.explicit, Phase.reuse, Phase.generate],
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
                                        HealthCheck.data_too_large])
 
@@ -215,3 +226,5 @@ def test_after_the_fuzzing_every_parameter_is_as_before_and_good_sets_still_appl
     assert controller.get(["kp", "reference.amplitude"]) == {"kp": 6.0, "reference.amplitude": 0.5}
     assert plant.get(["watchdog_timeout"]) == {"watchdog_timeout": 0.05}
     loop.keeps_running()
+    print("slowest parameter service call [s]:",
+          {name: round(client.slowest, 3) for name, client in loop.clients.items()})
