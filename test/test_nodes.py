@@ -160,16 +160,22 @@ def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes
         ros_graph, ros_probe, realtime_loop):
     nodes, topics = realtime_loop
     nodes["controller"].stop(signal.SIGKILL)
-    last_command = max(by_stamp(topics["command"]))
 
-    def zero_torque_since():
-        zero = [s for s in by_stamp(topics["state"]).items() if s[0] > last_command and s[1].effort[0] == 0.0]
-        return min(zero)[0] if zero else None
-    first_zero = ros_probe.spin_until(zero_torque_since, 5.0, "zero torque after the controller died")
+    def held_then_zeroed():
+        """Sample time from the last command's torque first applied to the torque zeroed: each
+        command of a tracking loop differs, so the run of equal torques before the zero is the
+        time the plant held the dead controller's last command."""
+        states = sorted(by_stamp(topics["state"]).items())
+        for i in range(len(states) - 1, 0, -1):
+            if states[i][1].effort[0] == 0.0 and states[i - 1][1].effort[0] != 0.0:
+                held, j = states[i - 1][1].effort[0], i - 1
+                while j > 0 and states[j - 1][1].effort[0] == held:
+                    j -= 1
+                return (states[i][0] - states[j][0]) * 1e-9
+        return None
+    held = ros_probe.spin_until(held_then_zeroed, 10.0, "zero torque after the controller died")
     watchdog = ros_probe.get_parameters("plant_node", ["watchdog_timeout"])["watchdog_timeout"]
-    # sample time runs with the wall clock: zero torque within the timeout (+ 2 samples, + the
-    # commands in flight the probe missed)
-    assert (first_zero - last_command) * 1e-9 <= watchdog + 0.01
+    assert held <= watchdog + 0.005      # within the timeout (+ a few samples of rounding)
     ros_probe.spin_until(lambda: (latest_status(topics["diagnostics"], "plant_node") or [0])[0]
                          == DiagnosticStatus.ERROR, 5.0, "watchdog error in /diagnostics")
 

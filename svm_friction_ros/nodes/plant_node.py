@@ -383,8 +383,7 @@ class PlantNode(Node):
             return
         now_ns = time.monotonic_ns()
         if self._awaiting_since_ns is None:
-            if (self._state_pub.get_subscription_count() and self._command_sub.get_publisher_count()
-                    and self._start_gate_open()):
+            if self._controller_connected() and self._start_gate_open():
                 self.get_logger().info("lockstep: controller connected, starting")
                 self._start_ns = now_ns
                 self._awaiting_since_ns = now_ns
@@ -396,6 +395,15 @@ class PlantNode(Node):
                                    f"{self._value('lockstep_command_timeout')} s, applying zero torque",
                                    throttle_duration_sec=1.0)
             self._lockstep_step(0.0, answered=False)
+
+    def _controller_connected(self) -> bool:
+        """A node both subscribes to /servo/state and publishes /servo/command. Counting each
+        topic alone is not enough: the controller's command publisher exists before its state
+        subscription, and a sample 0 published in between is never answered."""
+        commanding = {(i.node_namespace, i.node_name) for i in self.get_publishers_info_by_topic("/servo/command")}
+        state_readers = self.get_subscriptions_info_by_topic("/servo/state")
+        return (self._state_pub.get_subscription_count() >= len(state_readers)  # all matched
+                and any((i.node_namespace, i.node_name) in commanding for i in state_readers))
 
     def _lockstep_step(self, torque: float, answered: bool = True) -> None:
         self.stats.sample(None, self._period_ns, True, answered, False, 1)
