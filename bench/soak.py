@@ -50,6 +50,7 @@ class DiagnosticsListener:
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node("soak_listener", context=self.context)
         self.latest: dict[str, dict] = {}
+        self.received: dict[str, float] = {}
         self._lock = threading.Lock()
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 50)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -67,9 +68,14 @@ class DiagnosticsListener:
             for status in array.status:
                 name = status.name.split(":")[0]
                 self.latest[name] = {kv.key: kv.value for kv in status.values}
+                self.received[name] = time.monotonic()
 
-    def get(self, name: str) -> dict:
+    def get(self, name: str, max_age: float = 3.0) -> dict:
+        """The node's latest status values, or {} if none came within `max_age` seconds (a node
+        whose 1 Hz diagnostics timer is starved shows as a gap, not as its old figures)."""
         with self._lock:
+            if time.monotonic() - self.received.get(name, -math.inf) > max_age:
+                return {}
             return dict(self.latest.get(name, {}))
 
     def close(self):
@@ -179,7 +185,8 @@ def main(argv=None) -> int:
                 next_row += args.every
                 p, c = listener.get("plant_node"), listener.get("controller_node")
                 r = listener.get("recorder")
-                row = {"t_s": time.monotonic() - started, "load": os.getloadavg()[0]}
+                row = {"t_s": time.monotonic() - started, "load": os.getloadavg()[0],
+                       "plant_diagnostics": bool(p)}
                 row.update({k: number(p, k) for k in PLANT_KEYS})
                 row.update({k: number(c, k) for k in CONTROLLER_KEYS})
                 row["recorded_states"] = number(r, "/servo/state")
@@ -218,6 +225,9 @@ def main(argv=None) -> int:
               f"{row['fresh_command_fraction']:.3f} | {row['watchdog_samples']:.0f} | {row['compute_p99_us']:.0f} | "
               f"{row['rss_plant_node']:.1f} / {row['rss_controller_node']:.1f} / {row['rss_recorder_node']:.1f} |")
     wall = rows[-1]["t_s"] if rows else math.nan
+    silent = sum(not row["plant_diagnostics"] for row in rows)
+    if silent:
+        print(f"({silent} of {len(rows)} rows: no plant /diagnostics within 3 s — its timer starved)")
     print()
     print("| process | RSS first [MB] | RSS last [MB] | growth | CPU [% of one core] |")
     print("|---|---:|---:|---:|---:|")
@@ -243,7 +253,8 @@ def main(argv=None) -> int:
     print(f"plant run: {plant_report.get('samples_integrated')} samples, rate "
           f"{plant_report.get('achieved_rate_hz', math.nan):.2f} Hz, fresh {plant_report.get('fresh_command_fraction', math.nan):.4f}, "
           f"jitter p99 {plant_report.get('period_jitter_p99_us', math.nan):.0f} µs, round trip p99 "
-          f"{plant_report.get('round_trip_p99_us', math.nan):.0f} µs, watchdog samples {plant_report.get('watchdog_samples')}; "
+          f"{plant_report.get('round_trip_p99_us', math.nan):.0f} µs, watchdog samples {plant_report.get('watchdog_samples')} "
+          f"(zero torque), overruns {plant_report.get('overruns')}; "
           f"controller RMS e {controller_report.get('rms_position_error', math.nan):.4g} rad")
     load_end = os.getloadavg()
     print(f"load average: start {load_start[0]:.2f}, end {load_end[0]:.2f} (1 min), {load_end[2]:.2f} (15 min); "
