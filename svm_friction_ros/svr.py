@@ -154,17 +154,16 @@ def _qp(P, q, A, lo, up, backend, tol, max_iter):
         st.tol_gap_rel = tol
         st.tol_feas = tol
         st.max_iter = max_iter
-        st.iterative_refinement_max_iter = REFINE_MAX_ITER
         # Iterative refinement of the KKT solves stays on, capped at 2 steps (default 10).
         # Measured on the sparse primal, 100,000 samples: 19.6 s CPU with 10, 16.0 s with 2,
         # with the same optimum and multipliers (|b − b̄| 3.2e-4 vs 3.3e-4); 1 step gives 14.5 s
         # but 4x worse multipliers, none (20,000 samples) halves the time but 15x worse ones —
         # and the multipliers are dual_coef_, b̄ of (13) and the form (14).
         st.iterative_refinement_max_iter = REFINE_MAX_ITER
-        # Clarabel's default iterative refinement is kept: on the sparse primal (20,000 samples)
-        # it costs 2.6 s CPU against 1.4 s without, but without it the multipliers — and so
-        # dual_coef_, b̄ of (13) and the form (14) — are 15x less accurate (|b − b̄| 9e-4) for
-        # the same optimum; a looser refinement (reltol 1e-10) already loses digits at 300.
+        # faer's multithreaded sparse LDLᵀ instead of the default QDLDL: measured in one run,
+        # 100,000 samples 18.5 s against 20.7 s wall (15.3 / 16.2 s CPU), 20,000 samples 2.5 s
+        # against 2.9 s, objectives equal to 1e-11 relative.
+        st.direct_solve_method = "faer"
         sol = clarabel.DefaultSolver(P, q, Ac, bc, cones, st).solve()
         z = np.asarray(sol.z, float)
         y = np.zeros(A.shape[0])
