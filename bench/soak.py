@@ -172,7 +172,7 @@ def main(argv=None) -> int:
             "-p", f"report_file:={reports['plant_node']}"], env, out)
         plant = runs["plant_node"]
         started = time.monotonic()
-        deadline = started + duration + 120.0
+        deadline = started + 2 * duration + 120.0   # a loaded machine runs the plant slower than real time
         next_row = started + args.every
         print(f"soak: system {args.system}, {args.minutes:g} min at 1 kHz, domain {domain}, out {out}; "
               f"load average at start {load_start[0]:.2f} on {os.cpu_count()} CPUs", flush=True)
