@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -33,6 +34,12 @@ def free_domain_id() -> int:
     """A domain id unlikely to be in use by a concurrent test run (pid-salted random)."""
     rng = random.Random(os.getpid() * 7919 + time.monotonic_ns())
     return rng.randint(1, 100)
+
+
+def private_domain_id() -> int:
+    """A domain outside free_domain_id's 1..100, for graphs whose exact message counts no other
+    test's loop may talk into (101..149; the soak bench uses 150..230)."""
+    return random.Random().randint(101, 149)
 
 
 def wait_for(condition, timeout: float, interval: float = 0.02, what: str = "condition"):
@@ -116,6 +123,18 @@ def _ros_arg_value(value) -> str:
     if isinstance(value, str):
         return value
     return repr(value)
+
+
+@contextmanager
+def graph_with_probe(log_dir: Path, probe_name: str, domain_id: int | None = None):
+    """A RosGraph and a RosProbe on it, both closed afterwards (for module-scoped fixtures)."""
+    graph = RosGraph(log_dir, domain_id)
+    probe = RosProbe(graph, probe_name)
+    try:
+        yield graph, probe
+    finally:
+        probe.close()
+        graph.close()
 
 
 class RosProbe:

@@ -25,14 +25,8 @@ from hypothesis import strategies as st
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from ros_harness import CONFIG, RosGraph, RosProbe
+from ros_harness import CONFIG, RosGraph, RosProbe, graph_with_probe, private_domain_id
 
-
-def private_domain() -> int:
-    """A domain outside the harness's 1..100, so no other test's loop can talk into the exact
-    counts here (101..149; the soak bench uses 150..230)."""
-    import random
-    return random.Random().randint(101, 149)
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.reference import SineReference
 
@@ -146,13 +140,9 @@ class ControllerUnderTest:
 
 @pytest.fixture(scope="module")
 def controller(tmp_path_factory):
-    graph = RosGraph(tmp_path_factory.mktemp("bad_states"), domain_id=private_domain())
-    probe = RosProbe(graph, "bad_state_probe")
-    try:
+    with graph_with_probe(tmp_path_factory.mktemp("bad_states"), "bad_state_probe",
+                          private_domain_id()) as (graph, probe):
         yield ControllerUnderTest(graph, probe)
-    finally:
-        probe.close()
-        graph.close()
 
 
 @settings(max_examples=12, deadline=None, database=None,
@@ -203,7 +193,7 @@ GOOD_TORQUE = 0.02   # inside LuGre's breakaway force: the servo barely moves
 
 
 def test_bad_commands_are_applied_as_zero_torque_counted_and_logged_throttled(tmp_path):
-    graph = RosGraph(tmp_path, domain_id=private_domain())
+    graph = RosGraph(tmp_path, domain_id=private_domain_id())
     probe = RosProbe(graph, "bad_command_probe")
     try:
         states = probe.collect(JointState, "/servo/state", RELIABLE)

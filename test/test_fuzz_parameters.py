@@ -21,14 +21,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from param_client import ParameterClient
-from ros_harness import CONFIG, RosGraph, RosProbe
+from ros_harness import CONFIG, graph_with_probe, private_domain_id
 
-
-def private_domain() -> int:
-    """A domain outside the harness's 1..100, so no other test's loop can talk into the exact
-    counts here (101..149; the soak bench uses 150..230)."""
-    import random
-    return random.Random().randint(101, 149)
 
 
 SYSTEM1 = CONFIG / "system1_lugre.yaml"
@@ -164,13 +158,9 @@ class Loop:
 
 @pytest.fixture(scope="module")
 def loop(tmp_path_factory):
-    graph = RosGraph(tmp_path_factory.mktemp("fuzz_parameters"), domain_id=private_domain())
-    probe = RosProbe(graph, "fuzz_probe")
-    try:
+    with graph_with_probe(tmp_path_factory.mktemp("fuzz_parameters"), "fuzz_probe",
+                          private_domain_id()) as (graph, probe):
         yield Loop(graph, probe)
-    finally:
-        probe.close()
-        graph.close()
 
 
 # no "explain" phase (its tracer trips over rclpy's C callbacks: SystemError) and no shrinking:
