@@ -173,28 +173,40 @@ class RosProbe:
         self.node.create_subscription(msg_type, topic, received.append, qos)
         return received
 
+    def call(self, srv_type, service: str, request, timeout: float, resend_after: float = 2.0):
+        """Call a service, sending the request again while no response came: a request sent right
+        after the service is discovered can be lost before the server's response path is matched
+        (seen: get_parameters unanswered for 30 s on a fresh node). Only for idempotent requests."""
+        client = self.node.create_client(srv_type, service)
+        deadline = time.monotonic() + timeout
+        self.spin_until(lambda: client.service_is_ready(), timeout, service)
+        while True:
+            future = client.call_async(request)
+            remaining = deadline - time.monotonic()
+            try:
+                self.spin_until(future.done, max(min(resend_after, remaining), 0.01), f"{service} response")
+                return future.result()
+            except TimeoutError:
+                client.remove_pending_request(future)
+                if time.monotonic() >= deadline:
+                    raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {service} response") from None
+
     def set_parameters(self, node_name: str, values: dict, timeout: float = 10.0):
         """Set parameters through the node's standard `set_parameters` service; returns the results."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
 
-        client = self.node.create_client(SetParameters, f"/{node_name}/set_parameters")
-        self.spin_until(lambda: client.service_is_ready(), timeout, f"{node_name}/set_parameters")
         request = SetParameters.Request()
         request.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-        future = client.call_async(request)
-        self.spin_until(future.done, timeout, "set_parameters response")
-        return future.result().results
+        return self.call(SetParameters, f"/{node_name}/set_parameters", request, timeout).results
 
     def get_parameters(self, node_name: str, names: list[str], timeout: float = 10.0) -> dict:
         from rcl_interfaces.srv import GetParameters
         from rclpy.parameter import parameter_value_to_python
 
-        client = self.node.create_client(GetParameters, f"/{node_name}/get_parameters")
-        self.spin_until(lambda: client.service_is_ready(), timeout, f"{node_name}/get_parameters")
-        future = client.call_async(GetParameters.Request(names=names))
-        self.spin_until(future.done, timeout, "get_parameters response")
-        return {n: parameter_value_to_python(v) for n, v in zip(names, future.result().values)}
+        response = self.call(GetParameters, f"/{node_name}/get_parameters",
+                             GetParameters.Request(names=names), timeout)
+        return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
 
     def close(self) -> None:
         self.executor.shutdown()
