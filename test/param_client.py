@@ -33,10 +33,9 @@ class ParameterClient:
 
     def _call(self, client, request, timeout: float):
         started = time.monotonic()
-        future = client.call_async(request)
-        self.probe.spin_until(future.done, timeout, f"{client.srv_name} response")
+        response = self.probe.call(client, request, timeout)
         self.slowest = max(self.slowest, time.monotonic() - started)
-        return future.result()
+        return response
 
     def set(self, values: dict, timeout: float = 30.0) -> list:
         request = SetParameters.Request(

@@ -173,23 +173,24 @@ class RosProbe:
         self.node.create_subscription(msg_type, topic, received.append, qos)
         return received
 
-    def call(self, srv_type, service: str, request, timeout: float, resend_after: float = 2.0):
+    def call(self, client, request, timeout: float, resend_after: float = 2.0):
         """Call a service, sending the request again while no response came: a request sent right
         after the service is discovered can be lost before the server's response path is matched
         (seen: get_parameters unanswered for 30 s on a fresh node). Only for idempotent requests."""
-        client = self.node.create_client(srv_type, service)
         deadline = time.monotonic() + timeout
-        self.spin_until(lambda: client.service_is_ready(), timeout, service)
+        self.spin_until(lambda: client.service_is_ready(), timeout, client.srv_name)
         while True:
             future = client.call_async(request)
             remaining = deadline - time.monotonic()
             try:
-                self.spin_until(future.done, max(min(resend_after, remaining), 0.01), f"{service} response")
+                self.spin_until(future.done, max(min(resend_after, remaining), 0.01),
+                                f"{client.srv_name} response")
                 return future.result()
             except TimeoutError:
                 client.remove_pending_request(future)
                 if time.monotonic() >= deadline:
-                    raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {service} response") from None
+                    raise TimeoutError(f"timed out after {timeout:.1f} s waiting for "
+                                       f"{client.srv_name} response") from None
 
     def set_parameters(self, node_name: str, values: dict, timeout: float = 10.0):
         """Set parameters through the node's standard `set_parameters` service; returns the results."""
@@ -198,14 +199,15 @@ class RosProbe:
 
         request = SetParameters.Request()
         request.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-        return self.call(SetParameters, f"/{node_name}/set_parameters", request, timeout).results
+        client = self.node.create_client(SetParameters, f"/{node_name}/set_parameters")
+        return self.call(client, request, timeout).results
 
     def get_parameters(self, node_name: str, names: list[str], timeout: float = 10.0) -> dict:
         from rcl_interfaces.srv import GetParameters
         from rclpy.parameter import parameter_value_to_python
 
-        response = self.call(GetParameters, f"/{node_name}/get_parameters",
-                             GetParameters.Request(names=names), timeout)
+        client = self.node.create_client(GetParameters, f"/{node_name}/get_parameters")
+        response = self.call(client, GetParameters.Request(names=names), timeout)
         return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
 
     def close(self) -> None:
