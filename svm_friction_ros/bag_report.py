@@ -93,7 +93,7 @@ def write_report(bags: list[Path], labels: list[str], out: Path,
     if len(runs) > 1:
         for quantity in ("position", "velocity"):
             paths[f"{quantity}_error_comparison"] = plot_error_comparison(
-                runs, quantity, f"{quantity} error: " + " vs ".join(labels),
+                runs, quantity, f"{quantity} error" + (": " + " vs ".join(labels) if len(labels) == 2 else ""),
                 out / f"{quantity}_error_comparison.png")
     rows = [compute_metrics(trajectory, label, window) for label, trajectory in runs]
     paths["metrics_md"] = write_metrics_markdown(out / "metrics.md", rows, window)
