@@ -21,6 +21,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.duration import Duration
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -202,6 +203,16 @@ def describe(description: str, *, low: float | None = None, high: float | None =
             descriptor.floating_point_range = [FloatingPointRange(from_value=float(low),
                                                                   to_value=float(high), step=0.0)]
     return descriptor
+
+
+def declare_all(node, declarations, error_class) -> None:
+    """Declare (name, default, descriptor) triples; a value given with --ros-args that breaks a
+    descriptor becomes `error_class`, which the node's main() prints as one line."""
+    try:
+        for name, default, descriptor in declarations:
+            node.declare_parameter(name, default, descriptor)
+    except ParameterException as error:
+        raise error_class(str(error)) from None
 
 
 def check_choice(name: str, value, choices) -> None:

@@ -17,9 +17,9 @@ import time
 
 import rclpy
 from builtin_interfaces.msg import Time
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
-from rclpy.exceptions import InvalidTopicNameException, ParameterException
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -27,6 +27,7 @@ from rosgraph_msgs.msg import Clock
 
 from svm_friction_ros.bag import BagError, BagReader, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import message_class, publisher_qos
+from svm_friction_ros.nodes.common import declare_all, describe
 
 CLOCK_TOPIC = "/clock"
 
@@ -104,37 +105,28 @@ class PlayerNode(Node):
                                f"rate {p['rate']}")
 
     def _declare_parameters(self) -> None:
-        def fixed(description, **ranges):
-            return ParameterDescriptor(description=description, read_only=True, **ranges)
-
-        def positive(low, high):
-            return {"floating_point_range": [FloatingPointRange(from_value=low, to_value=high,
-                                                                step=0.0)]}
-
         declarations = [
-            ("bag", "", fixed("bag folder or .mcap file to play")),
-            ("rate", 1.0, ParameterDescriptor(description="playback speed factor (2 = twice as fast)",
-                                              **positive(0.001, 1000.0))),
-            ("start_offset", 0.0, fixed("seconds of the bag to skip", **positive(0.0, 1e9))),
-            ("loop", False, fixed("start again at the end")),
-            ("include_regex", ".*", fixed("play topics fully matching this regex")),
-            ("exclude_regex", "", fixed("never play topics fully matching this regex")),
-            ("clock_frequency", 0.0, fixed("publish /clock from bag time at this many Hz of bag "
-                                           "time (0 = no clock)", **positive(0.0, 10000.0))),
-            ("queue_depth", 1000, fixed("publisher history depth", integer_range=[
-                IntegerRange(from_value=1, to_value=1_000_000, step=1)])),
-            ("start_delay", 0.0, fixed("seconds to wait before playing (after the subscribers, if "
-                                        "waiting for them: lets new connections settle)",
-                                        **positive(0.0, 3600.0))),
-            ("wait_for_subscribers", 0, fixed(
+            ("bag", "", describe("bag folder or .mcap file to play", read_only=True)),
+            ("rate", 1.0, describe("playback speed factor (2 = twice as fast)", low=0.001, high=1000.0)),
+            ("start_offset", 0.0, describe("seconds of the bag to skip", low=0.0, high=1e9,
+                                           read_only=True)),
+            ("loop", False, describe("start again at the end", read_only=True)),
+            ("include_regex", ".*", describe("play topics fully matching this regex", read_only=True)),
+            ("exclude_regex", "", describe("never play topics fully matching this regex",
+                                           read_only=True)),
+            ("clock_frequency", 0.0, describe("publish /clock from bag time at this many Hz of bag "
+                                              "time (0 = no clock)", low=0.0, high=10000.0,
+                                              read_only=True)),
+            ("queue_depth", 1000, describe("publisher history depth", low=1, high=1_000_000,
+                                           integer=True, read_only=True)),
+            ("start_delay", 0.0, describe("seconds to wait before playing (after the subscribers, if "
+                                          "waiting for them: lets new connections settle)",
+                                          low=0.0, high=3600.0, read_only=True)),
+            ("wait_for_subscribers", 0, describe(
                 "before playing, wait until every played topic has this many subscribers",
-                integer_range=[IntegerRange(from_value=0, to_value=1000, step=1)])),
+                low=0, high=1000, integer=True, read_only=True)),
         ]
-        try:
-            for name, default, descriptor in declarations:
-                self.declare_parameter(name, default, descriptor)
-        except ParameterException as error:
-            raise PlayerConfigError(str(error)) from None
+        declare_all(self, declarations, PlayerConfigError)
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         for parameter in parameters:

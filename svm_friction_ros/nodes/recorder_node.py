@@ -25,9 +25,7 @@ from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
-from rclpy.exceptions import ParameterException
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -35,6 +33,7 @@ from rclpy.signals import SignalHandlerOptions
 from svm_friction_ros.bag import DEFAULT_CHUNK_SIZE, BagWriteError, BagWriter, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import message_class, qos_to_record, subscription_qos
 from svm_friction_ros.bag.writer import COMPRESSIONS
+from svm_friction_ros.nodes.common import declare_all, describe
 
 
 class RecorderConfigError(ValueError):
@@ -91,44 +90,31 @@ class RecorderNode(Node):
         self.discover_topics()
 
     def _declare_parameters(self) -> None:
-        def fixed(description, **ranges):
-            return ParameterDescriptor(description=description, read_only=True, **ranges)
-
-        def integer_range(low, high):
-            return {"integer_range": [IntegerRange(from_value=low, to_value=high, step=1)]}
-
-        def float_range(low, high):
-            return {"floating_point_range": [FloatingPointRange(from_value=low, to_value=high,
-                                                                step=0.0)]}
-
         declarations = [
-            ("output", "", fixed("bag folder to create (default rosbag2_<date>-<time>)")),
-            ("overwrite", False, fixed("replace an existing bag folder of that name")),
-            ("include_regex", ".*", ParameterDescriptor(
-                description="record topics fully matching this regex (checked at discovery)")),
-            ("exclude_regex", "", ParameterDescriptor(
-                description="never record topics fully matching this regex ('' = none)")),
-            ("include_hidden_topics", False, ParameterDescriptor(
-                description="also record hidden topics (a name part starting with '_')")),
-            ("chunk_size", DEFAULT_CHUNK_SIZE, fixed(
+            ("output", "", describe("bag folder to create (default rosbag2_<date>-<time>)",
+                                    read_only=True)),
+            ("overwrite", False, describe("replace an existing bag folder of that name", read_only=True)),
+            ("include_regex", ".*", describe("record topics fully matching this regex (checked at "
+                                             "discovery)")),
+            ("exclude_regex", "", describe("never record topics fully matching this regex ('' = none)")),
+            ("include_hidden_topics", False, describe("also record hidden topics (a name part "
+                                                      "starting with '_')")),
+            ("chunk_size", DEFAULT_CHUNK_SIZE, describe(
                 "uncompressed bytes per MCAP chunk: what a SIGKILL can lose at most",
-                **integer_range(1024, 64 * 1024 * 1024))),
-            ("compression", "zstd", fixed(f"chunk compression: {', '.join(sorted(COMPRESSIONS))}")),
-            ("queue_depth", 5000, fixed("per-topic subscription queue (messages)",
-                                        **integer_range(1, 1_000_000))),
-            ("discovery_period", 0.2, fixed("seconds between graph scans for new topics",
-                                            **float_range(0.01, 60.0))),
-            ("poll_period", 0.01, fixed("seconds between takes from the queues; keep "
-                                        "queue_depth above rate x poll_period",
-                                        **float_range(0.001, 1.0))),
-            ("report_period", 1.0, fixed("seconds between message-count reports on /diagnostics "
-                                         "(0 = none)", **float_range(0.0, 3600.0))),
+                low=1024, high=64 * 1024 * 1024, integer=True, read_only=True)),
+            ("compression", "zstd", describe(f"chunk compression: {', '.join(sorted(COMPRESSIONS))}",
+                                             read_only=True)),
+            ("queue_depth", 5000, describe("per-topic subscription queue (messages)", low=1,
+                                           high=1_000_000, integer=True, read_only=True)),
+            ("discovery_period", 0.2, describe("seconds between graph scans for new topics",
+                                               low=0.01, high=60.0, read_only=True)),
+            ("poll_period", 0.01, describe("seconds between takes from the queues; keep "
+                                           "queue_depth above rate x poll_period",
+                                           low=0.001, high=1.0, read_only=True)),
+            ("report_period", 1.0, describe("seconds between message-count reports on /diagnostics "
+                                            "(0 = none)", low=0.0, high=3600.0, read_only=True)),
         ]
-        try:
-            for name, default, descriptor in declarations:
-                self.declare_parameter(name, default, descriptor)
-        except ParameterException as error:
-            raise RecorderConfigError(str(error)) from None
+        declare_all(self, declarations, RecorderConfigError)
 
     def _validate_parameters(self, parameters) -> SetParametersResult:
         """Accept new topic patterns only if they compile; they apply to topics found later."""
