@@ -67,10 +67,13 @@ def realtime_loop(ros_graph, ros_probe):
 def test_state_and_command_flow(realtime_loop, ros_probe):
     nodes, topics = realtime_loop
     ros_probe.spin_until(lambda: latest_status(topics["diagnostics"], "plant_node"), 5.0, "plant diagnostics")
+    # the probe falls behind three 1 kHz topics at different paces: wait until the commands it has
+    # taken reach the states it has kept
+    ros_probe.spin_until(lambda: len(set(by_stamp(topics["command"])) & set(by_stamp(topics["state"])))
+                         > 100, 10.0, "commands answering states the probe saw")
     states, commands = by_stamp(topics["state"]), by_stamp(topics["command"])
     assert all(stamp % 1_000_000 == 0 for stamp in states)          # sample time k·T
     assert all(stamp % 1_000_000 == 0 for stamp in commands)        # commands carry a state's stamp
-    assert len(set(commands) & set(states)) > 100
     assert all(math.isfinite(c.effort[0]) for c in commands.values())
     level, _, values = latest_status(topics["diagnostics"], "plant_node")
     for key in ("achieved_rate_hz", "period_jitter_p99_us", "fresh_command_fraction", "round_trip_p99_us",

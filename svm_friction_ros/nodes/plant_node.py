@@ -38,6 +38,7 @@ DEFAULT_MASS = {"lugre": 0.0022, "lugre_nominal": 0.0022, "stribeck": 0.0026}
 # round trips are measured from the state's publish time, kept for this many recent samples
 PUBLISH_TIME_RING = 256
 # what a recorder must have subscribed to before sample 0, so a bag holds the run from its start
+GATE_SETTLE_S = 0.5
 RECORDED_LOOP_TOPICS = ("/servo/state", "/servo/friction", "/servo/command", "/controller/reference",
                         "/controller/error", "/controller/friction_estimate")
 
@@ -157,6 +158,7 @@ class PlantNode(Node):
         self.add_post_set_parameters_callback(lambda _parameters: self._cache_timeouts())
         self.create_timer(1.0, self._publish_diagnostics)
 
+        self._gate_seen_ns = None
         if p("start_gate_node"):
             self.get_logger().info(f"waiting for node {p('start_gate_node')!r} to subscribe to "
                                    + ", ".join(RECORDED_LOOP_TOPICS))
@@ -169,12 +171,23 @@ class PlantNode(Node):
 
     def _start_gate_open(self) -> bool:
         """True once a node named `start_gate_node` (or `<start_gate_node>_…`, as the recorder's
-        intake node) subscribes to every loop topic; always true without a gate."""
+        intake node) has subscribed to every loop topic for GATE_SETTLE_S; always true without a
+        gate. The graph shows a subscription before every publisher has matched it (measured: the
+        controller's first ~25 commands missing from a lockstep bag), hence the settling time."""
         gate = self._value("start_gate_node")
-        return not gate or all(
+        if not gate:
+            return True
+        subscribed = all(
             any(info.node_name == gate or info.node_name.startswith(gate + "_")
                 for info in self.get_subscriptions_info_by_topic(topic))
             for topic in RECORDED_LOOP_TOPICS)
+        if not subscribed:
+            self._gate_seen_ns = None
+            return False
+        now_ns = time.monotonic_ns()
+        if self._gate_seen_ns is None:
+            self._gate_seen_ns = now_ns
+        return now_ns - self._gate_seen_ns >= GATE_SETTLE_S * 1e9
 
     def _realtime_gate_tick(self) -> None:
         if self._running and self._start_gate_open():
