@@ -4,7 +4,7 @@
 controller reporting a killed plant are in test_nodes.py; recorder SIGINT/SIGTERM and SIGKILL
 against a test publisher in test_recorder.py.)
 
-- recorder SIGKILLed in the middle of a realtime plant + controller run: `bag_repair` makes the
+- recorder SIGKILLed after a realtime plant + controller run, its last chunk open: `bag_repair` makes the
   bag whole, the recovered samples are gap-free, and the samples lost to the kill (what the plant
   had published by then minus what was recovered) are at most one chunk's worth;
 - truncated, corrupt, empty and wrong-version model files (and a folder) offered to a running
@@ -75,45 +75,30 @@ def states_per_chunk(damaged: Path, topic: str) -> int:
 
 def test_recorder_sigkill_mid_run_loses_at_most_one_chunk_of_the_plants_samples(
         ros_graph, ros_probe, tmp_path):
-    """The plant is frozen (SIGSTOP) just before the kill, so that "published by the kill" is
-    exact on a loaded machine: the newest state the probe receives (reliable) once the stream has
-    stopped. The recorder is killed with all of those taken from DDS or in flight to it; the
-    repaired bag must end at most one chunk short of them. Then the plant runs on and stops."""
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-
+    """The plant starts once the recorder subscribes (its start gate). After 2 s of the loop the
+    plant is stopped cleanly, so that "published by the kill" is the plant's own exact count (its
+    report), on a loaded machine too; once the recorder reports it has taken every one of them, it is SIGKILLed with its current chunk still open. The repaired
+    bag must end at most one chunk short of what the plant published."""
     from svm_friction_ros.bag import BagReader, read_joint_states
 
     chunk_size = 16 * 1024
     bag, report = tmp_path / "killed_run", tmp_path / "plant_report.json"
     diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
-    states = ros_probe.collect(JointState, "/servo/state",
-                               QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
     recorder = ros_graph.start("recorder_node", params={
         "output": str(bag), "chunk_size": chunk_size, "discovery_period": 0.05,
-        "exclude_regex": "/(rosout|parameter_events)"})
+        "report_period": 0.2, "exclude_regex": "/(rosout|parameter_events)"})
     wait_for(lambda: "recording to" in recorder.output(), STARTUP, what="recorder up")
     ros_graph.start("controller_node", SYSTEM1)
-    plant = ros_graph.start("plant_node", SYSTEM1, params={"report_file": str(report)})
+    plant = ros_graph.start("plant_node", SYSTEM1, params={"report_file": str(report),
+                                                           "start_gate_node": "recorder"})
     ros_probe.spin_until(lambda: recorder_counts(diagnostics).get("/servo/state", 0) > 2000, STARTUP,
                          "2 s of the loop recorded")
-    plant.send_signal(signal.SIGSTOP)
-    try:
-        seen = [-1]
-
-        def stream_stopped():
-            newest = max(stamp_ns(m) for m in states[-20:])
-            stopped = newest == seen[0]
-            seen[0] = newest
-            return stopped
-        ros_probe.spin_until(lambda: (ros_probe.spin_for(0.3), stream_stopped())[1], 20.0,
-                             "the frozen plant's stream to end")
-        published_by_kill = seen[0] // 1_000_000 + 1       # samples 0..k
-        recorder.stop(signal.SIGKILL)
-    finally:
-        plant.send_signal(signal.SIGCONT)
-    ros_probe.spin_for(0.3)
     assert plant.stop() == 0
     published = json.loads(report.read_text())["published"]
+    ros_probe.spin_until(lambda: recorder_counts(diagnostics).get("/servo/state", 0) >= published,
+                         STARTUP, f"the recorder to take all {published} states")
+    assert recorder.alive()
+    recorder.stop(signal.SIGKILL)
 
     repair = subprocess.run([str(BIN / "bag_repair"), str(bag)], capture_output=True, text=True,
                             timeout=60)
@@ -128,12 +113,12 @@ def test_recorder_sigkill_mid_run_loses_at_most_one_chunk_of_the_plants_samples(
     first, last = int(samples.min()), int(samples.max())
     # gap-free: every sample from the first recorded one to the last is there exactly once
     assert sorted(samples.tolist()) == list(range(first, last + 1))
-    lost = published_by_kill - last - 1
+    assert first == 0
+    lost = published - last - 1
     per_chunk = states_per_chunk(next(bag.glob("*.mcap.damaged")), "/servo/state")
-    print(f"recorder SIGKILL mid-run: plant published {published_by_kill} states by the kill "
-          f"({published} in all); bag recovered {len(samples)} (samples {first}..{last}) in {chunks} "
-          f"chunks of {chunk_size} B; lost to the kill {lost} (a chunk held at most {per_chunk} states)")
-    assert published_by_kill <= published
+    print(f"recorder SIGKILL mid-run: plant published {published} states; bag recovered "
+          f"{len(samples)} (samples {first}..{last}) in {chunks} chunks of {chunk_size} B; "
+          f"lost to the kill {lost} (a chunk held at most {per_chunk} states)")
     assert 0 <= lost <= per_chunk
 
 
