@@ -152,20 +152,24 @@ class RosProbe:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
-    def spin_until(self, condition, timeout: float, what: str = "condition"):
+    def spin_until(self, condition, timeout: float, what: str = "condition", interval: float = 0.05):
+        """Receive until `condition()` is truthy, checking it every `interval` seconds: a check
+        that scans thousands of kept 1 kHz messages after every single callback would leave the
+        probe ever further behind the loop (measured: a reader queue overwritten that way)."""
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        while True:
             value = condition()
             if value:
                 return value
-            self.executor.spin_once(timeout_sec=0.01)
-        raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {what}")
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {what}")
+            self.spin_for(min(interval, max(deadline - time.monotonic(), 0.0)))
 
     def spin_for(self, duration: float) -> None:
         """Keep receiving for `duration` seconds (to show that something does *not* happen)."""
         deadline = time.monotonic() + duration
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=min(0.01, max(deadline - time.monotonic(), 0.0)))
+        while (remaining := deadline - time.monotonic()) > 0:
+            self.executor.spin_once(timeout_sec=min(0.01, remaining))
 
     def collect(self, msg_type, topic: str, qos=10) -> list:
         """Subscribe and append every received message to the returned list."""
@@ -178,13 +182,13 @@ class RosProbe:
         after the service is discovered can be lost before the server's response path is matched
         (seen: get_parameters unanswered for 30 s on a fresh node). Only for idempotent requests."""
         deadline = time.monotonic() + timeout
-        self.spin_until(lambda: client.service_is_ready(), timeout, client.srv_name)
+        self.spin_until(lambda: client.service_is_ready(), timeout, client.srv_name, interval=0.005)
         while True:
             future = client.call_async(request)
             remaining = deadline - time.monotonic()
             try:
                 self.spin_until(future.done, max(min(resend_after, remaining), 0.01),
-                                f"{client.srv_name} response")
+                                f"{client.srv_name} response", interval=0.002)
                 return future.result()
             except TimeoutError:
                 client.remove_pending_request(future)

@@ -21,6 +21,9 @@ from svm_friction_ros.svr import SplineSVR
 
 SYSTEM1 = CONFIG / "system1_lugre.yaml"
 STARTUP = 30.0   # node processes import numpy, scipy and rclpy on a shared, loaded machine
+# the probe's reader queue for 1 kHz topics: 30 s of samples, so that a probe behind the loop
+# receives them late but never has the oldest overwritten (KEEP_LAST drops from the front)
+PROBE_DEPTH = 30_000
 
 
 def stamp_ns(msg) -> int:
@@ -55,12 +58,16 @@ def law_holds(commands, errors, kp, kd, after_ns=-1) -> int:
 @pytest.fixture
 def realtime_loop(ros_graph, ros_probe):
     """Plant and controller of system 1 in realtime, with the probe listening to the loop."""
-    topics = {name: ros_probe.collect(JointState, topic, 1000) for name, topic in
+    topics = {name: ros_probe.collect(JointState, topic, PROBE_DEPTH) for name, topic in
               (("state", "/servo/state"), ("command", "/servo/command"), ("error", "/controller/error"))}
     topics["diagnostics"] = ros_probe.collect(DiagnosticArray, "/diagnostics")
     nodes = {"controller": ros_graph.start("controller_node", SYSTEM1),
              "plant": ros_graph.start("plant_node", SYSTEM1)}
-    ros_probe.spin_until(lambda: len(topics["command"]) > 200, STARTUP, "commands flowing")
+    # the probe (a participant older than the nodes) often learns of the plant only at its own
+    # periodic announcement, ~3.5 s after it was created, long after the loop runs: wait until it
+    # receives every loop stream, not only until the loop runs
+    ros_probe.spin_until(lambda: len(topics["command"]) > 200 and topics["state"] and topics["error"],
+                         STARTUP, "commands flowing and the probe receiving every loop topic")
     return nodes, topics
 
 
