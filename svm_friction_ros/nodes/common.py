@@ -11,6 +11,8 @@ import json
 import math
 import os
 import signal
+import sys
+import threading
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -37,10 +39,13 @@ _PROCESS_START = time.monotonic()
 
 # --- sample time ↔ stamp --------------------------------------------------------------------
 
+def time_msg(nanoseconds: int) -> Time:
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
 def sample_stamp(index: int, period_ns: int) -> Time:
     """Stamp of sample k: the plant's sample time k·T since its start, exact in nanoseconds."""
-    ns = index * period_ns
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return time_msg(index * period_ns)
 
 
 def stamp_ns(stamp: Time) -> int:
@@ -97,21 +102,14 @@ def run_node(node_class, args=None) -> None:
     not return when the context is shut down (measured: SIGINT leaves it busy-looping), while
     spin_once raises ExternalShutdownException as it should.
     """
-    # SIGINT and SIGTERM only ask the loop to stop, instead of shutting the context down at
-    # once, so the node can still hand its last samples to the recorder before it exits. A flag,
-    # not KeyboardInterrupt: the signal is mostly delivered inside a callback, where the C++
-    # EventsExecutor catches and logs the exception, and the node would never stop.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop_requested = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop_requested.append(True))
+    stop = init_stoppable(args)
     node = node_class()
     executor = make_executor(node.options.executor)
     executor.add_node(node)
     finished = getattr(node, "finished", None)  # a Future for nodes that can end on their own
     turn = getattr(node, "spin_once", None) or (lambda ex: ex.spin_once(timeout_sec=0.1))
     try:
-        while rclpy.ok() and not stop_requested and not (finished is not None and finished.done()):
+        while rclpy.ok() and not stop.is_set() and not (finished is not None and finished.done()):
             turn(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -121,6 +119,33 @@ def run_node(node_class, args=None) -> None:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def init_stoppable(args=None) -> threading.Event:
+    """rclpy.init where SIGINT and SIGTERM only set the returned Event, instead of shutting the
+    context down at once, so a node can still hand its last samples to the recorder (or close its
+    bag) before it exits. A flag, not KeyboardInterrupt: the signal is mostly delivered inside a
+    callback, where the C++ EventsExecutor catches and logs the exception, and the node would
+    never stop."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+class NodeConfigError(ValueError):
+    """A parameter (or file) a node cannot start with; the message says which and why."""
+
+
+def create_or_report(name: str, node_factory):
+    """The node, or None after one line on stderr that says what is wrong (never a traceback)."""
+    try:
+        return node_factory()
+    except NodeConfigError as error:
+        print(f"{name}: cannot start: {error}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return None
 
 
 def flush_publishers(node, timeout: float = 2.0) -> None:

@@ -10,30 +10,28 @@ subscribers. When playback ends it waits for reliable subscribers to acknowledge
 from __future__ import annotations
 
 import itertools
-import signal
 import sys
 import threading
 import time
 
 import rclpy
-from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
 from svm_friction_ros.bag import BagError, BagReader, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import message_class, publisher_qos
-from svm_friction_ros.nodes.common import declare_all, describe
+from svm_friction_ros.nodes.common import (NodeConfigError, create_or_report, declare_all, describe,
+                                            init_stoppable, time_msg)
 
 CLOCK_TOPIC = "/clock"
 
 
-class PlayerConfigError(ValueError):
-    """A parameter or bag the player cannot start with; the message says which and why."""
+class PlayerConfigError(NodeConfigError):
+    """A parameter or bag the player cannot start with."""
 
 
 class PlaybackClock:
@@ -166,7 +164,7 @@ class PlayerNode(Node):
             while self._clock_period_ns and next_tick <= message.log_time:
                 if not self._wait(self._timeline.seconds_until(next_tick)):
                     return True
-                self._clock_publisher.publish(Clock(clock=_time_msg(next_tick)))
+                self._clock_publisher.publish(Clock(clock=time_msg(next_tick)))
                 next_tick += self._clock_period_ns
             if not self._wait(self._timeline.seconds_until(message.log_time)):
                 return True
@@ -182,20 +180,10 @@ class PlayerNode(Node):
         self._bag.close()
 
 
-def _time_msg(nanoseconds: int) -> Time:
-    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
-
-
 def main(args=None) -> int:
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
-    try:
-        node = PlayerNode(stop)
-    except PlayerConfigError as error:
-        print(f"player_node: cannot start: {error}", file=sys.stderr)
-        rclpy.try_shutdown()
+    stop = init_stoppable(args)
+    node = create_or_report("player_node", lambda: PlayerNode(stop))
+    if node is None:
         return 1
     failure: list[BagError] = []
 

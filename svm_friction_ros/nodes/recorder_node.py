@@ -16,9 +16,7 @@ SIGKILL, `bag_repair <bag>` recovers everything up to the last complete chunk.
 """
 from __future__ import annotations
 
-import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,16 +26,16 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 
 from svm_friction_ros.bag import DEFAULT_CHUNK_SIZE, BagWriteError, BagWriter, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import message_class, qos_to_record, subscription_qos
 from svm_friction_ros.bag.writer import COMPRESSIONS
-from svm_friction_ros.nodes.common import declare_all, describe
+from svm_friction_ros.nodes.common import (NodeConfigError, create_or_report, declare_all, describe,
+                                            init_stoppable)
 
 
-class RecorderConfigError(ValueError):
-    """A parameter set the recorder cannot start with; the message says which and why."""
+class RecorderConfigError(NodeConfigError):
+    """A parameter the recorder cannot start with."""
 
 
 @dataclass
@@ -199,15 +197,9 @@ class RecorderNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
-    try:
-        node = RecorderNode()
-    except RecorderConfigError as error:
-        print(f"recorder_node: cannot start: {error}", file=sys.stderr)
-        rclpy.try_shutdown()
+    stop = init_stoppable(args)
+    node = create_or_report("recorder_node", RecorderNode)
+    if node is None:
         return 1
     executor = SingleThreadedExecutor()
     executor.add_node(node)
