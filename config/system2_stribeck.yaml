@@ -32,3 +32,4 @@ controller_node:
       frequency: 1.0
       offset: 0.0
     stale_state_timeout: 0.1
+    max_stamp_jump: 1.0

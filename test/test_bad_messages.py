@@ -1,7 +1,8 @@
 """Bad messages straight onto the loop topics of running nodes, with exact bookkeeping.
 
 Controller: hypothesis draws sequences of states — good ones, NaN/±inf positions and velocities,
-empty and wrong-length arrays, stale (repeated or older) stamps, and finite states so large that
+empty and wrong-length arrays, stale (repeated or older) stamps, far-future stamps (more than
+max_stamp_jump after the last answered one), and finite states so large that
 the law overflows — and a model of the contract predicts, message by message, which ones get a
 command (and its exact torque, from the same core law) and which counter in /diagnostics each
 refused one lands in. The node must publish exactly the predicted commands, never a non-finite
@@ -32,7 +33,8 @@ from svm_friction_ros.reference import SineReference
 
 SYSTEM1 = CONFIG / "system1_lugre.yaml"
 STARTUP = 30.0
-KINDS = ("wrong_length", "non_finite", "out_of_order", "non_finite_torque")
+KINDS = ("wrong_length", "non_finite", "out_of_order", "stamp_jump", "non_finite_torque")
+MAX_STAMP_JUMP_NS = 1_000_000_000        # max_stamp_jump given to the controller, 1 s
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 
@@ -50,7 +52,8 @@ def latest_values(diagnostics, prefix: str) -> dict | None:
 
 class ControllerContract:
     """What the controller must do with each state: the order of the checks is shape, then
-    finiteness, then 'after the last answered stamp', then a finite torque."""
+    finiteness, then 'after the last answered stamp' and 'not too far after it', then a finite
+    torque."""
 
     def __init__(self):
         self.law = PDSVMController(5.0, 1.0, SineReference(1.0, 1.0, 0.0))
@@ -65,6 +68,8 @@ class ControllerContract:
             self.counts["non_finite"] += 1
         elif self.last_answered is not None and stamp <= self.last_answered:
             self.counts["out_of_order"] += 1
+        elif self.last_answered is not None and stamp - self.last_answered > MAX_STAMP_JUMP_NS:
+            self.counts["stamp_jump"] += 1
         else:
             sec, nanosec = divmod(stamp, 1_000_000_000)
             torque = self.law.command(sec + nanosec * 1e-9, position[0], velocity[0]).torque
@@ -88,8 +93,9 @@ STATE = st.one_of(
               st.lists(FINITE, max_size=3)),                                   # empty / wrong length
     st.tuples(st.just("new"), st.lists(FINITE, min_size=1, max_size=1),
               st.lists(FINITE, max_size=3).filter(lambda v: len(v) != 1)),
-    st.tuples(st.sampled_from(["same", "older", "zero"]), st.lists(FINITE, min_size=1, max_size=1),
-              st.lists(FINITE, min_size=1, max_size=1)),                       # stale stamps
+    st.tuples(st.sampled_from(["same", "older", "zero", "future"]),
+              st.lists(FINITE, min_size=1, max_size=1),
+              st.lists(FINITE, min_size=1, max_size=1)),                       # stale / far stamps
     st.tuples(st.just("new"), st.just([1e308]), st.just([-1e308])),            # law overflows
 )
 
@@ -100,7 +106,8 @@ class ControllerUnderTest:
         self.commands = probe.collect(JointState, "/servo/command", RELIABLE)
         self.diagnostics = probe.collect(DiagnosticArray, "/diagnostics")
         # stale_state_timeout far out: no "plant gone" reset of the stamp order during the test
-        self.node = graph.start("controller_node", SYSTEM1, params={"stale_state_timeout": 1e6})
+        self.node = graph.start("controller_node", SYSTEM1, params={
+            "stale_state_timeout": 1e6, "max_stamp_jump": MAX_STAMP_JUMP_NS * 1e-9})
         self.publisher = probe.node.create_publisher(JointState, "/servo/state", RELIABLE)
         probe.spin_until(lambda: self.publisher.get_subscription_count() > 0, STARTUP,
                          "controller subscribed to /servo/state")
@@ -114,7 +121,8 @@ class ControllerUnderTest:
             stamp = self.next_stamp
             self.next_stamp += 1_000_000
         else:
-            stamp = {"same": last, "older": max(last - 7_000_000, 0), "zero": 0}[when]
+            stamp = {"same": last, "older": max(last - 7_000_000, 0), "zero": 0,
+                     "future": last + 1_000 * MAX_STAMP_JUMP_NS}[when]
         msg = JointState(name=["servo"], position=position, velocity=velocity)
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
         self.publisher.publish(msg)
@@ -255,5 +263,5 @@ def test_bad_commands_are_applied_as_zero_torque_counted_and_logged_throttled(tm
 
 def test_warnings_name_what_was_wrong(controller):
     lines = [line for line in controller.node.output().splitlines() if " ignored (" in line]
-    assert lines and all(re.search(r"ignored \((wrong_length|non_finite|out_of_order|non_finite_torque)\)",
+    assert lines and all(re.search(r"ignored \((wrong_length|non_finite|out_of_order|stamp_jump|non_finite_torque)\)",
                                    line) for line in lines)

@@ -232,9 +232,12 @@ def test_bad_states_never_give_a_non_finite_torque_and_are_counted(ros_graph, ro
         return msg
     bad = [state(1, (math.nan,)), state(2, velocity=(math.inf,)), state(3, position=()),
            state(4, velocity=(0.0, 1.0))]
-    for msg in [state(10), *bad, state(9), state(10), state(11), state(12, (1e308,), (-1e308,))]:
+    far_future = state(10**9)                              # 1000 s ahead: a corrupt stamp
+    for msg in [state(10), *bad, state(9), state(10), far_future, state(11),
+                state(12, (1e308,), (-1e308,))]:
         publisher.publish(msg)
-    expected = {"non_finite": 2, "wrong_length": 2, "out_of_order": 2, "non_finite_torque": 1}
+    expected = {"non_finite": 2, "wrong_length": 2, "out_of_order": 2, "stamp_jump": 1,
+                "non_finite_torque": 1}
 
     def counted():
         status = latest_status(diagnostics, "controller_node")

@@ -25,7 +25,7 @@ from svm_friction_ros.svr import SplineSVR
 
 COMPENSATIONS = ("none", "svm")
 REFERENCE_TYPES = ("sine", "staircase")
-BAD_STATE_KINDS = ("wrong_length", "non_finite", "out_of_order", "non_finite_torque")
+BAD_STATE_KINDS = ("wrong_length", "non_finite", "out_of_order", "stamp_jump", "non_finite_torque")
 # name: (default, description) of every live parameter; checked together in _build_controller.
 LIVE_PARAMETERS = {
     "kp": (5.0, "proportional gain kp of (16) [N·m/rad], > 0"),
@@ -42,6 +42,9 @@ LIVE_PARAMETERS = {
     "reference.transition": (0.5, "staircase blend length [s], > 0"),
     "torque_limit": (math.inf, "clip |u| to this [N·m], > 0 (inf: no limit)"),
     "stale_state_timeout": (0.1, "report the plant as gone after this long without a state [s], > 0"),
+    "max_stamp_jump": (1.0, "ignore a state stamped more than this after the last answered one "
+                            "[s], > 0: one corrupt far-future stamp must not make every later "
+                            "state look out of order"),
 }
 CHOICES = {"compensation": COMPENSATIONS, "compensation_input": COMPENSATION_INPUTS,
            "reference.type": REFERENCE_TYPES}
@@ -58,7 +61,8 @@ class ControllerNode(Node):
 
         self._model = None
         self._model_path = None
-        self._controller, self._stale_timeout_ns = self._build_controller(self._live_values())
+        self._controller, self._stale_timeout_ns, self._max_jump_ns = \
+            self._build_controller(self._live_values())
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         qos = loop_qos(self.options.reliability)
@@ -108,7 +112,8 @@ class ControllerNode(Node):
         controller = PDSVMController(values["kp"], values["kd"], reference, estimator,
                                      values["compensation_input"], values["torque_limit"])
         stale_timeout = check_positive("stale_state_timeout", values["stale_state_timeout"])
-        return controller, round(stale_timeout * 1e9)
+        max_jump = check_positive("max_stamp_jump", values["max_stamp_jump"])
+        return controller, round(stale_timeout * 1e9), round(max_jump * 1e9)
 
     def _load_model(self, path: str):
         """The SVR of `path`, loaded once per path (also while compensation is none, so a bad
@@ -123,13 +128,14 @@ class ControllerNode(Node):
         values.update({p.name: p.value for p in parameters if p.name in LIVE_PARAMETERS})
         model, model_path = self._model, self._model_path
         try:
-            controller, stale_timeout_ns = self._build_controller(values)
+            controller, stale_timeout_ns, max_jump_ns = self._build_controller(values)
         except (ValueError, TypeError, OSError) as error:
             self._model, self._model_path = model, model_path  # a failed load keeps the current model
             reason = str(error)
             self.get_logger().warn(f"parameters rejected: {reason}")
             return SetParametersResult(successful=False, reason=reason)
-        self._controller, self._stale_timeout_ns = controller, stale_timeout_ns
+        self._controller, self._stale_timeout_ns, self._max_jump_ns = \
+            controller, stale_timeout_ns, max_jump_ns
         changed = ", ".join(f"{p.name}={p.value}" for p in parameters)
         self.get_logger().info(f"parameters set: {changed}")
         return SetParametersResult(successful=True)
@@ -145,9 +151,13 @@ class ControllerNode(Node):
         position, velocity = msg.position[0], msg.velocity[0]
         if not (math.isfinite(position) and math.isfinite(velocity)):
             return self._reject_state("non_finite", stamp, f"position {position}, velocity {velocity}")
-        if self._last_stamp_ns is not None and stamp <= self._last_stamp_ns:
+        last = self._last_stamp_ns
+        if last is not None and stamp <= last:
             return self._reject_state("out_of_order", stamp, f"not after the last answered state "
-                                      f"{self._last_stamp_ns * 1e-9:.6f} s")
+                                      f"{last * 1e-9:.6f} s")
+        if last is not None and stamp - last > self._max_jump_ns:
+            return self._reject_state("stamp_jump", stamp, f"{(stamp - last) * 1e-9:.3f} s after the "
+                                      f"last answered state, more than max_stamp_jump")
         out = self._controller.command(stamp_seconds(msg.header.stamp), position, velocity)
         if not math.isfinite(out.torque):
             return self._reject_state("non_finite_torque", stamp, f"the law gave {out.torque}")
