@@ -32,4 +32,6 @@ controller_node:
       frequency: 1.0
       offset: 0.0
     stale_state_timeout: 0.1
+    nominal_mass: 0.0026        # the plant's m: gains that make the sampled loop unstable are refused
+    sample_period: 0.001
     max_stamp_jump: 1.0

@@ -1,4 +1,5 @@
-"""Theorem 1 of the paper in numbers: conditions (19)-(20) and the error bound of (21)-(29).
+"""Theorem 1 of the paper in numbers: conditions (19)-(20) and the error bound of (21)-(29);
+and the sampled loop's own limit on the gains, which the continuous-time theorem does not see.
 
 With ρ = f̂ − f − m·ẍ_d bounded by λ4 = ε + m·A_M (18), the Lyapunov function
 V = ½mė² + mėe + ½(kp+kd)e² (21) satisfies
@@ -27,6 +28,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -100,3 +103,35 @@ def stability_report(mass: float, epsilon: float, max_acceleration: float,
         lambda1=lambda1, lambda2=lambda2, lambda3=lambda3, lambda4=lambda4,
         decay_rate=decay, ultimate_bound=bound,
         paper_decay_rate=paper_decay, paper_ultimate_bound=paper_bound)
+
+
+def sampled_loop_spectral_radius(mass: float, kp: float, kd: float, period: float,
+                                 delay_samples: int = 0) -> float:
+    """Spectral radius of the sampled PD loop on the inertia m·ẍ = u, the torque held over each
+    sample (ZOH) and applied `delay_samples` samples late (0: the command answers the state of the
+    sample it is applied after, as in lockstep and fresh realtime commands). Below 1 the loop is
+    stable; (19)-(20) only bound the gains from below, this bounds them from above — for
+    delay 0 exactly kd < 2m/T and kp < 2·kd/T (Jury). Friction, which only dissipates, is left out.
+    """
+    for name, value in (("mass", mass), ("period", period)):
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f"{name} must be a finite number > 0, got {value}")
+    if not (math.isfinite(kp) and math.isfinite(kd)):
+        raise ValueError(f"kp and kd must be finite, got {kp}, {kd}")
+    if delay_samples < 0:
+        raise ValueError(f"delay_samples must be >= 0, got {delay_samples}")
+    T, m, d = float(period), float(mass), int(delay_samples)
+    phi = np.array([[1.0, T], [0.0, 1.0]])              # (x, ẋ) over one sample
+    gamma = np.array([T * T / (2.0 * m), T / m])         # response to a held unit torque
+    gain = np.array([kp, kd])
+    # state (x, ẋ, u_{k-1}, …, u_{k-d}); u_k = −kp·x_k − kd·ẋ_k (the reference does not move poles)
+    a = np.zeros((2 + d, 2 + d))
+    a[:2, :2] = phi
+    if d == 0:
+        a[:2, :2] -= np.outer(gamma, gain)
+    else:
+        a[:2, 1 + d] = gamma                             # the oldest command is the one applied
+        a[2, :2] = -gain                                 # the newest enters the delay line
+        for i in range(3, 2 + d):
+            a[i, i - 1] = 1.0
+    return float(np.max(np.abs(np.linalg.eigvals(a))))

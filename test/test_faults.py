@@ -217,8 +217,23 @@ def test_loop_nodes_refuse_an_unwritable_report_file_at_start(ros_graph, tmp_pat
         report = unwritable_places(tmp_path)[place] / "report.json"
     process = ros_graph.start(node, SYSTEM1, params={"report_file": str(report)})
     wait_for(lambda: not process.alive(), STARTUP, what=f"{node} to refuse {report}")
-    assert process.proc.returncode != 0
-    assert f"report_file {report}" in process.output()
+    assert process.proc.returncode == 1
+    assert f"{node}: cannot start: report_file {report}" in process.output()
+    assert "Traceback" not in process.output()
+
+
+@pytest.mark.parametrize("node, params, says", [
+    ("controller_node", {"kp": -1.0}, "kp must be a finite number > 0, got -1.0"),
+    ("controller_node", {"compensation": "svm"}, "compensation svm needs a model_path"),
+    ("plant_node", {"watchdog_timeout": 0.0}, "watchdog_timeout"),
+])
+def test_loop_nodes_refuse_bad_start_parameters_in_one_line(ros_graph, node, params, says):
+    process = ros_graph.start(node, SYSTEM1, params=params)
+    wait_for(lambda: not process.alive(), STARTUP, what=f"{node} to refuse {params}")
+    assert process.proc.returncode == 1
+    output = process.output()
+    assert f"{node}: cannot start:" in output and says in output, output
+    assert "Traceback" not in output
 
 
 def test_recorder_refuses_a_bag_folder_in_proc(ros_graph):
@@ -227,3 +242,24 @@ def test_recorder_refuses_a_bag_folder_in_proc(ros_graph):
     wait_for(lambda: not recorder.alive(), STARTUP, what="recorder to refuse the output folder")
     assert recorder.proc.returncode == 1
     assert str(output) in recorder.output() and "Traceback" not in recorder.output()
+
+
+# --- a loop that runs away ---------------------------------------------------------------------
+
+def test_a_runaway_loop_stops_the_plant_with_one_error_and_the_controller_notices(ros_graph, ros_probe):
+    """kd above 2m/T with the sampled-loop check switched off (nominal_mass 0): the emulated
+    servo's velocity grows ×1.2 per sample until the friction ODE is too stiff to integrate. The
+    plant stops like a drive tripping on over-speed — one error line, exit status 1, no
+    traceback — and the controller reports the state stale."""
+    diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
+    controller = ros_graph.start("controller_node", SYSTEM1, params={
+        "use_sim_time": True, "nominal_mass": 0.0, "kd": 5.0})
+    plant = ros_graph.start("plant_node", SYSTEM1, params={"clock_mode": "lockstep"})
+    wait_for(lambda: not plant.alive(), STARTUP, what="the plant to stop")
+    assert plant.proc.returncode == 1
+    output = plant.output()
+    assert "ran away" in output and "Traceback" not in output, output
+    ros_probe.spin_until(lambda: any(s.name.startswith("controller_node") and s.message.startswith("stale")
+                                     for a in diagnostics[-3:] for s in a.status), 10.0,
+                         "the controller reporting stale state")
+    assert controller.alive()

@@ -58,8 +58,8 @@ def unknown_choice(choices):
 
 # controller_node: the live parameters and the ways to make each one bad
 POSITIVE_CONTROLLER = ["kp", "kd", "reference.frequency", "stale_state_timeout", "max_stamp_jump",
-                       "reference.dwell", "reference.transition"]
-FINITE_CONTROLLER = ["reference.amplitude", "reference.offset"]
+                       "sample_period", "reference.dwell", "reference.transition"]
+FINITE_CONTROLLER = ["reference.amplitude", "reference.offset", "nominal_mass"]
 CHOICE_CONTROLLER = {"compensation": ("none", "svm"), "compensation_input": ("measured", "desired"),
                      "reference.type": ("sine", "staircase")}
 READ_ONLY_CONTROLLER = {"executor": TEXT, "qos.reliability": TEXT,

@@ -116,6 +116,10 @@ def test_kp_change_at_runtime_changes_the_torque_as_the_law_says(realtime_loop, 
     ({"compensation": "svm"}, ["model_path"]),
     ({"model_path": "/nonexistent/model.json"}, ["/nonexistent/model.json"]),
     ({"kp": "five"}, ["type"]),
+    ({"kp": 1e6}, ["unstable", "nominal_mass", "kp < 2kd/T = 2000"]),        # the sampled loop
+    ({"kd": 5.0}, ["unstable", "kd < 2m/T = 4.4"]),
+    ({"nominal_mass": -1.0}, ["nominal_mass", ">= 0"]),
+    ({"sample_period": 0.0}, ["sample_period", "> 0"]),
 ])
 def test_bad_controller_parameter_is_rejected_with_a_reason_and_the_old_value_kept(
         ros_graph, ros_probe, values, words):
@@ -126,6 +130,14 @@ def test_bad_controller_parameter_is_rejected_with_a_reason_and_the_old_value_ke
     reason = " ".join(r.reason for r in results).lower()
     assert all(word.lower() in reason for word in words), reason
     assert ros_probe.get_parameters("controller_node", list(values)) == before
+
+
+def test_nominal_mass_zero_switches_the_sampled_loop_check_off(ros_graph, ros_probe):
+    ros_graph.start("controller_node", SYSTEM1)
+    ros_probe.get_parameters("controller_node", ["kp"], timeout=STARTUP)
+    results = ros_probe.set_parameters("controller_node", {"nominal_mass": 0.0, "kp": 1e6})
+    assert all(r.successful for r in results), [r.reason for r in results]
+    assert ros_probe.get_parameters("controller_node", ["kp"]) == {"kp": 1e6}
 
 
 def test_bad_plant_parameter_is_rejected_and_the_loop_keeps_running(ros_graph, ros_probe):

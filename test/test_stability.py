@@ -1,11 +1,18 @@
-"""Theorem 1 numbers against the paper's formulas written out here, and the bound on a real run."""
+"""Theorem 1 numbers against the paper's formulas written out here, and the bound on a real run;
+the sampled loop's spectral radius against Jury's conditions, a time-domain run of the same
+difference equation, and the emulated plant."""
 import math
 
 import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from svm_friction_ros.stability import stability_report
+from svm_friction_ros.control import PDSVMController
+from svm_friction_ros.friction import LuGreFriction
+from svm_friction_ros.plant import ServoPlant
+from svm_friction_ros.reference import SineReference
+from svm_friction_ros.simulation import simulate
+from svm_friction_ros.stability import sampled_loop_spectral_radius, stability_report
 
 PAPER = dict(mass=0.0022, epsilon=1e-4, max_acceleration=1.0, kp=5.0, kd=1.0)
 
@@ -75,3 +82,72 @@ def test_printed_decay_rate_of_27_fails_where_the_corrected_one_holds():
     v = np.array([r.lyapunov(*(expm(system * t) @ [1.0, 0.0])) for t in times])
     assert np.all(v <= v0 * np.exp(-r.decay_rate * times) * (1 + 1e-12))
     assert np.any(v > v0 * np.exp(-r.paper_decay_rate * times))
+
+
+# --- the sampled loop ------------------------------------------------------------------------
+
+M, T = 0.0022, 1e-3
+
+
+def jury_stable(mass, kp, kd, period) -> bool:
+    """Jury's test on z² + a1·z + a0 of the ZOH double integrator under PD, written out:
+    a1 = kp·T²/2m + kd·T/m − 2, a0 = 1 − kd·T/m + kp·T²/2m."""
+    a1 = kp * period ** 2 / (2 * mass) + kd * period / mass - 2.0
+    a0 = 1.0 - kd * period / mass + kp * period ** 2 / (2 * mass)
+    return abs(a0) < 1.0 and 1.0 + a1 + a0 > 0.0 and 1.0 - a1 + a0 > 0.0
+
+
+@pytest.mark.parametrize("kp, kd", [(5.0, 1.0), (5.0, 0.999 * 2 * M / T), (5.0, 1.001 * 2 * M / T),
+                                    (0.999 * 2 / T, 1.0), (1.001 * 2 / T, 1.0), (1e6, 1.0),
+                                    (50.0, 3.0), (1e-3, 1e-3)])
+def test_sampled_loop_radius_agrees_with_jury_and_the_closed_form_limits(kp, kd):
+    radius = sampled_loop_spectral_radius(M, kp, kd, T)
+    assert (radius < 1.0) == jury_stable(M, kp, kd, T)
+    assert (radius < 1.0) == (kd < 2 * M / T and kp < 2 * kd / T)
+
+
+@pytest.mark.parametrize("delay", [0, 1, 3])
+@pytest.mark.parametrize("kp, kd", [(5.0, 1.0), (5.0, 2.5), (300.0, 1.5)])
+def test_sampled_loop_radius_is_the_growth_rate_of_the_difference_equation(kp, kd, delay):
+    """The eigenvalue answer against stepping the same loop in the time domain: exact ZOH steps of
+    m·ẍ = u with u computed from the state `delay` samples before. ‖state‖^(1/n) → radius."""
+    x, v, n = 1e-3, 0.0, 4000
+    queue = [0.0] * delay
+    log_norm = []                       # the state is rescaled to norm 1 each step, the log kept
+    total = 0.0
+    for _ in range(n):
+        queue.append(-kp * x - kd * v)
+        u = queue.pop(0)
+        x, v = x + v * T + u * T * T / (2 * M), v + u * T / M
+        norm = math.hypot(x, v, *queue)
+        x, v, queue = x / norm, v / norm, [q / norm for q in queue]
+        total += math.log(norm)
+        log_norm.append(total)
+    growth = math.exp((log_norm[-1] - log_norm[n // 2]) / (n - n // 2))
+    assert growth == pytest.approx(sampled_loop_spectral_radius(M, kp, kd, T, delay), abs=2e-3)
+
+
+def test_a_delayed_command_lowers_the_kd_limit():
+    kd = 3.0                                              # below 2m/T = 4.4
+    assert sampled_loop_spectral_radius(M, 5.0, kd, T, 0) < 1.0
+    assert sampled_loop_spectral_radius(M, 5.0, kd, T, 1) > 1.0
+
+
+@pytest.mark.parametrize("kd, diverges", [(0.9 * 2 * M / T, False), (1.1 * 2 * M / T, True)])
+def test_emulated_lugre_plant_diverges_exactly_where_the_radius_says(kd, diverges):
+    """The emulated plant with Table 1 friction under PD, sine reference, 60 ms: the tracking
+    error stays small below the limit and grows by orders of magnitude above it (friction does
+    not save it)."""
+    assert (sampled_loop_spectral_radius(M, 5.0, kd, T) >= 1.0) == diverges
+    run = simulate(ServoPlant(M, LuGreFriction.table1()),
+                   PDSVMController(5.0, kd, SineReference(1.0, 1.0, 0.0)), 0.06)
+    error = np.abs(run.position - run.reference_position)
+    assert (np.max(error[-10:]) > 1e3 * np.max(error[:10])) == diverges, (error[:10], error[-10:])
+
+
+def test_sampled_loop_refuses_bad_arguments():
+    for args in ((0.0, 5.0, 1.0, T), (M, 5.0, 1.0, 0.0), (M, math.nan, 1.0, T), (M, 5.0, math.inf, T)):
+        with pytest.raises(ValueError):
+            sampled_loop_spectral_radius(*args)
+    with pytest.raises(ValueError):
+        sampled_loop_spectral_radius(M, 5.0, 1.0, T, -1)

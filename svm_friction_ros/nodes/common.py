@@ -95,15 +95,18 @@ def make_executor(kind: str):
     return SingleThreadedExecutor()
 
 
-def run_node(node_class, args=None) -> None:
-    """init → spin until SIGINT/SIGTERM (or `node.finished`) → node.stop() → clean shutdown.
+def run_node(node_class, args=None) -> int:
+    """init → spin until SIGINT/SIGTERM (or `node.finished`) → node.stop() → clean shutdown;
+    the exit status (1: refused to start, the reason on stderr; or the node's `exit_status`).
 
     Spins with spin_once in a loop rather than spin(): rclpy 7.1's EventsExecutor.spin() does
     not return when the context is shut down (measured: SIGINT leaves it busy-looping), while
     spin_once raises ExternalShutdownException as it should.
     """
     stop = init_stoppable(args)
-    node = node_class()
+    node = create_or_report(node_class.NAME, node_class)
+    if node is None:
+        return 1
     executor = make_executor(node.options.executor)
     executor.add_node(node)
     finished = getattr(node, "finished", None)  # a Future for nodes that can end on their own
@@ -119,6 +122,7 @@ def run_node(node_class, args=None) -> None:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+    return getattr(node, "exit_status", 0)
 
 
 def init_stoppable(args=None) -> threading.Event:
@@ -134,15 +138,14 @@ def init_stoppable(args=None) -> threading.Event:
     return stop
 
 
-class NodeConfigError(ValueError):
-    """A parameter (or file) a node cannot start with; the message says which and why."""
-
-
 def create_or_report(name: str, node_factory):
-    """The node, or None after one line on stderr that says what is wrong (never a traceback)."""
+    """The node, or None after one line on stderr that says what is wrong (never a traceback).
+    A node's constructor raises ValueError (ModelFileError, the config errors) for a parameter or
+    file it cannot start with, rclpy a ParameterException for a value outside its descriptor's
+    range; both messages name the parameter."""
     try:
         return node_factory()
-    except NodeConfigError as error:
+    except (ValueError, ParameterException) as error:
         print(f"{name}: cannot start: {error}", file=sys.stderr)
         rclpy.try_shutdown()
         return None
@@ -230,14 +233,11 @@ def describe(description: str, *, low: float | None = None, high: float | None =
     return descriptor
 
 
-def declare_all(node, declarations, error_class) -> None:
+def declare_all(node, declarations) -> None:
     """Declare (name, default, descriptor) triples; a value given with --ros-args that breaks a
-    descriptor becomes `error_class`, which the node's main() prints as one line."""
-    try:
-        for name, default, descriptor in declarations:
-            node.declare_parameter(name, default, descriptor)
-    except ParameterException as error:
-        raise error_class(str(error)) from None
+    descriptor raises rclpy's ParameterException, which create_or_report prints as one line."""
+    for name, default, descriptor in declarations:
+        node.declare_parameter(name, default, descriptor)
 
 
 def check_choice(name: str, value, choices) -> None:

@@ -7,6 +7,7 @@ controller swapped — inside the executor, so between two samples, never during
 from __future__ import annotations
 
 import math
+import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -21,6 +22,7 @@ from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, c
                                            joint_state, loop_qos, run_node, stamp_ns, stamp_seconds,
                                            write_report)
 from svm_friction_ros.reference import SineReference, VelocityStaircase
+from svm_friction_ros.stability import sampled_loop_spectral_radius
 from svm_friction_ros.svr import SplineSVR
 
 COMPENSATIONS = ("none", "svm")
@@ -42,6 +44,9 @@ LIVE_PARAMETERS = {
     "reference.transition": (0.5, "staircase blend length [s], > 0"),
     "torque_limit": (math.inf, "clip |u| to this [N·m], > 0 (inf: no limit)"),
     "stale_state_timeout": (0.1, "report the plant as gone after this long without a state [s], > 0"),
+    "nominal_mass": (0.0022, "plant inertia m̂ [kg·m²] for refusing gains that make the sampled loop "
+                             "unstable, >= 0 (0: no check)"),
+    "sample_period": (0.001, "the plant's sample period T [s] for that check, > 0"),
     "max_stamp_jump": (1.0, "ignore a state stamped more than this after the last answered one "
                             "[s], > 0: one corrupt far-future stamp must not make every later "
                             "state look out of order"),
@@ -53,8 +58,10 @@ CHOICES = {"compensation": COMPENSATIONS, "compensation_input": COMPENSATION_INP
 class ControllerNode(Node):
     """ROS shell of a PDSVMController: /servo/state → law (16) → /servo/command."""
 
+    NAME = "controller_node"
+
     def __init__(self):
-        super().__init__("controller_node")
+        super().__init__(self.NAME)
         for name, (default, text) in LIVE_PARAMETERS.items():
             self.declare_parameter(name, default, describe(text, choices=CHOICES.get(name, ())))
         self.options = declare_loop_parameters(self)
@@ -111,9 +118,33 @@ class ControllerNode(Node):
         estimator = model if values["compensation"] == "svm" else None
         controller = PDSVMController(values["kp"], values["kd"], reference, estimator,
                                      values["compensation_input"], values["torque_limit"])
+        self._check_sampled_loop(values["kp"], values["kd"], values["nominal_mass"],
+                                 values["sample_period"])
         stale_timeout = check_positive("stale_state_timeout", values["stale_state_timeout"])
         max_jump = check_positive("max_stamp_jump", values["max_stamp_jump"])
         return controller, round(stale_timeout * 1e9), round(max_jump * 1e9)
+
+    def _check_sampled_loop(self, kp: float, kd: float, mass: float, period: float) -> None:
+        """Refuse gains whose sampled loop is unstable on the nominal inertia (the continuous
+        conditions (19)-(20) only bound them from below); warn when one late command — common
+        in realtime on a loaded machine — would make it so."""
+        period = check_positive("sample_period", period)
+        if not (math.isfinite(mass) and mass >= 0.0):
+            raise ValueError(f"nominal_mass must be a finite number >= 0; got {mass}")
+        if mass == 0.0:
+            return
+        radius = sampled_loop_spectral_radius(mass, kp, kd, period)
+        if radius >= 1.0:
+            raise ValueError(
+                f"kp {kp:g} and kd {kd:g} make the sampled loop unstable on nominal_mass {mass:g} "
+                f"kg·m² at sample_period {period:g} s (spectral radius {radius:.4g} >= 1; it needs "
+                f"kd < 2m/T = {2 * mass / period:.4g} and kp < 2kd/T = {2 * kd / period:.4g}); "
+                f"nominal_mass 0 skips this check")
+        late = sampled_loop_spectral_radius(mass, kp, kd, period, delay_samples=1)
+        if late >= 1.0:
+            self.get_logger().warn(
+                f"kp {kp:g}, kd {kd:g}: stable only while every command is fresh; commands one "
+                f"sample late give spectral radius {late:.4g}")
 
     def _load_model(self, path: str):
         """The SVR of `path`, loaded once per path (also while compensation is none, so a bad
@@ -244,9 +275,9 @@ class ControllerNode(Node):
         write_report(self.options.report_file, report)
 
 
-def main(args=None):
-    run_node(ControllerNode, args)
+def main(args=None) -> int:
+    return run_node(ControllerNode, args)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

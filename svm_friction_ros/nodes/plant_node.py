@@ -14,6 +14,7 @@ Every message of sample k is stamped with the sample time k·T since the plant s
 from __future__ import annotations
 
 import math
+import sys
 import time
 from typing import NamedTuple
 
@@ -124,8 +125,10 @@ class LoopStatistics:
 class PlantNode(Node):
     """ROS shell of a ServoPlant: parameters → plant, sample clock → /servo/state."""
 
+    NAME = "plant_node"
+
     def __init__(self):
-        super().__init__("plant_node")
+        super().__init__(self.NAME)
         self._declare_parameters()
         p = self._value
         self.clock_mode = p("clock_mode")
@@ -133,6 +136,7 @@ class PlantNode(Node):
         self._plant = self._build_plant()
         self._last_sample = round(p("duration") / p("sample_period")) if p("duration") > 0 else None
         self.finished = Future()
+        self.exit_status = 0
 
         qos = loop_qos(self.options.reliability)
         publisher_qos = loop_qos(self.options.reliability, publisher=True)
@@ -378,7 +382,22 @@ class PlantNode(Node):
         age = 0 if silent else plant.sample_index + 1 - command.index
         self.stats.sample(period_ns if plant.sample_index > 0 else None, self._period_ns,
                           command is not None, fresh, silent and command is not None, age)
-        self._publish_sample(plant.step(torque))
+        self._step(torque)
+
+    def _step(self, torque: float) -> None:
+        """One sample of the emulated servo, then its state published. When the integrator cannot
+        reach the sample end (a loop that has run away: |ẋ| of 1e5 rad/s and more make the
+        friction ODE too stiff), the plant stops with one error line and exit status 1, like a
+        drive tripping on over-speed; the controller reports the state stale."""
+        plant = self._plant
+        try:
+            applied = plant.step(torque)
+        except RuntimeError as error:
+            reason = (f"stopping: the emulated servo ran away at sample {plant.sample_index} "
+                      f"(x = {plant.position:.3g} rad, ẋ = {plant.velocity:.3g} rad/s): {error}")
+            self._finish(reason, exit_status=1)
+            return
+        self._publish_sample(applied)
 
     def _update_watchdog(self, tripped: bool) -> None:
         if tripped and not self._watchdog_tripped:
@@ -421,7 +440,7 @@ class PlantNode(Node):
     def _lockstep_step(self, torque: float, answered: bool = True) -> None:
         self.stats.sample(None, self._period_ns, True, answered, False, 1)
         self._awaiting_since_ns = time.monotonic_ns()
-        self._publish_sample(self._plant.step(torque))
+        self._step(torque)
 
     # --- reporting and shutdown ---------------------------------------------------------------
 
@@ -452,10 +471,12 @@ class PlantNode(Node):
         elapsed = (time.monotonic_ns() - self._start_ns) * 1e-9 if self._start_ns else 0.0
         return LoopStatistics.rates(self.stats.total, elapsed)
 
-    def _finish(self, reason: str) -> None:
+    def _finish(self, reason: str, exit_status: int = 0) -> None:
         if self._running:
             self._running = False
-            self.get_logger().info(reason)
+            self.exit_status = exit_status
+            log = self.get_logger()
+            (log.error if exit_status else log.info)(reason)
             self.finished.set_result(reason)
 
     def stop(self) -> None:
@@ -470,9 +491,9 @@ class PlantNode(Node):
         write_report(self.options.report_file, report)
 
 
-def main(args=None):
-    run_node(PlantNode, args)
+def main(args=None) -> int:
+    return run_node(PlantNode, args)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -24,13 +24,13 @@ from rosgraph_msgs.msg import Clock
 
 from svm_friction_ros.bag import BagError, BagReader, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import message_class, publisher_qos
-from svm_friction_ros.nodes.common import (NodeConfigError, create_or_report, declare_all, describe,
+from svm_friction_ros.nodes.common import (create_or_report, declare_all, describe,
                                             init_stoppable, time_msg)
 
 CLOCK_TOPIC = "/clock"
 
 
-class PlayerConfigError(NodeConfigError):
+class PlayerConfigError(ValueError):
     """A parameter or bag the player cannot start with."""
 
 
@@ -124,7 +124,7 @@ class PlayerNode(Node):
                 "before playing, wait until every played topic has this many subscribers",
                 low=0, high=1000, integer=True, read_only=True)),
         ]
-        declare_all(self, declarations, PlayerConfigError)
+        declare_all(self, declarations)
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         for parameter in parameters:

@@ -30,11 +30,11 @@ from rclpy.node import Node
 from svm_friction_ros.bag import DEFAULT_CHUNK_SIZE, BagWriteError, BagWriter, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import message_class, qos_to_record, subscription_qos
 from svm_friction_ros.bag.writer import COMPRESSIONS
-from svm_friction_ros.nodes.common import (NodeConfigError, create_or_report, declare_all, describe,
+from svm_friction_ros.nodes.common import (create_or_report, declare_all, describe,
                                             init_stoppable)
 
 
-class RecorderConfigError(NodeConfigError):
+class RecorderConfigError(ValueError):
     """A parameter the recorder cannot start with."""
 
 
@@ -112,7 +112,7 @@ class RecorderNode(Node):
             ("report_period", 1.0, describe("seconds between message-count reports on /diagnostics "
                                             "(0 = none)", low=0.0, high=3600.0, read_only=True)),
         ]
-        declare_all(self, declarations, RecorderConfigError)
+        declare_all(self, declarations)
 
     def _validate_parameters(self, parameters) -> SetParametersResult:
         """Accept new topic patterns only if they compile; they apply to topics found later."""
