@@ -148,6 +148,43 @@ def assert_values(decoded, topic: str, count: int) -> None:
 
 # --- tests ----------------------------------------------------------------------------------
 
+def test_an_independent_rosbag2_reader_reads_the_recording_to_the_published_values(
+        ros_graph, tmp_path):
+    """`rosbags` — its own metadata.yaml parser, MCAP storage reader and CDR deserializer with
+    the Jazzy type store, nothing shared with this package or the mcap library — opens the bag
+    folder as rosbag2 and gets every message back with the published values."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    bag = tmp_path / "for_rosbags"
+    recorder = start_recorder(ros_graph, bag, exclude_regex="/(rosout|parameter_events)")
+    wait_for(lambda: "recording to" in recorder.output(), STARTUP, what="recorder up")
+    loop = start_publisher(ros_graph, "/servo/state:reliable", "/servo/friction:reliable", count=500)
+    assert published_count(loop) == 500
+    time.sleep(0.3)
+    assert stop(recorder) == 0
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        topics = {c.topic: c for c in reader.connections}
+        assert reader.message_count == sum(c.msgcount for c in reader.connections)
+        assert sum(1 for _ in reader.messages()) == reader.message_count
+        for connection, _, raw in reader.messages():          # every topic decodes, /diagnostics too
+            typestore.deserialize_cdr(raw, connection.msgtype)
+        assert topics["/servo/state"].msgtype == TYPE
+        assert topics["/servo/state"].msgcount == topics["/servo/friction"].msgcount == 500
+        for topic in ("/servo/state", "/servo/friction"):
+            messages = [typestore.deserialize_cdr(raw, connection.msgtype) for connection, _, raw
+                        in reader.messages(connections=[topics[topic]])]
+            assert len(messages) == 500
+            for k, message in enumerate(messages):
+                values = expected_values(k)
+                assert (message.header.stamp.sec, message.header.stamp.nanosec) == \
+                    (values["sec"], values["nanosec"])
+                assert (message.position[0], message.velocity[0], message.effort[0]) == \
+                    (values["position"], values["velocity"], values["effort"])
+
+
 def test_records_every_topic_exactly_including_late_and_latched_ones(ros_graph, tmp_path):
     # a latched topic published before the recorder exists: matching transient-local QoS gets it
     latched = start_publisher(ros_graph, "/latched:reliable:transient_local", count=1,
