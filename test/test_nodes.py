@@ -71,9 +71,6 @@ def realtime_loop(ros_graph, ros_probe):
     return nodes, topics
 
 
-# realtime on a VM that stalls for tens of ms (bench/bench_loop.py's machine floor): run again
-# rather than loosen what is asserted
-@pytest.mark.flaky(reruns=2)
 def test_state_and_command_flow(realtime_loop, ros_probe):
     nodes, topics = realtime_loop
     ros_probe.spin_until(lambda: latest_status(topics["diagnostics"], "plant_node"), 5.0, "plant diagnostics")
@@ -181,9 +178,6 @@ def test_lockstep_equals_the_offline_simulation_at_every_sample(ros_graph, ros_p
     assert "lockstep_timeouts" in (tmp_path / "plant.json").read_text()
 
 
-# realtime on a VM that stalls for tens of ms (bench/bench_loop.py's machine floor): run again
-# rather than loosen what is asserted
-@pytest.mark.flaky(reruns=2)
 def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes(
         ros_graph, ros_probe, realtime_loop):
     nodes, topics = realtime_loop
