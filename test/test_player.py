@@ -168,10 +168,14 @@ def test_replayed_state_stream_gives_a_fresh_controller_the_recorded_commands(ro
     assert len(recorded) > 300
 
     commands = collect_with_arrival(ros_probe, JointState, "/servo/command")
-    ros_graph.start("controller_node", system)
     # half speed: the controller keeps only the newest state, so on a loaded machine a stalled
-    # controller would skip states; every command it does send must equal the recorded one
+    # controller would skip states; every command it does send must equal the recorded one.
+    # The player first, the controller after it: the participant that exists first may learn of
+    # the other's endpoints seconds late (bench/bench_discovery.py), and the player's wait for
+    # a subscriber is what covers that side; the newcomer learns of the player at once.
     player = play(ros_graph, bag, include_regex="/servo/state", start_delay=0.3, rate=0.5)
+    wait_for(lambda: "playing" in player.output(), STARTUP, what="player up")
+    ros_graph.start("controller_node", system)
     ros_probe.spin_until(lambda: not player.alive(), STARTUP + 30, "player to finish")
     ros_probe.spin_until(quiet_for(commands, 1.0), 20.0, "the last replayed commands")
     answered = {stamp_ns(command): command.effort[0] for _, command in commands}
