@@ -216,6 +216,31 @@ def print_summary(summary: dict) -> None:
     row("bad commands", plant.get("bad_commands", 0))
     row("CPU plant / controller", "{:.0f} % / {:.0f} %".format(plant.get("cpu_percent", math.nan),
                                                              controller.get("cpu_percent", math.nan)))
+    for warning in loop_warnings(summary):
+        print(f"warning: {warning}")
+
+
+# below these the run is not the emulated hardware loop the paper assumes; say so with the numbers
+MIN_FRESH_FRACTION = 0.9
+MAX_WATCHDOG_FRACTION = 0.01
+
+
+def loop_warnings(summary: dict) -> list[str]:
+    """What in a realtime run's figures makes its tracking errors not the controller's own."""
+    plant = summary.get("plant_node", {})
+    samples = plant.get("samples_integrated", 0)
+    if summary["clock_mode"] != "realtime" or not samples:
+        return []
+    warnings = []
+    fresh = plant.get("fresh_command_fraction", math.nan)
+    if fresh < MIN_FRESH_FRACTION:
+        warnings.append(f"only {fresh:.1%} of the samples had a fresh command: the machine ran the "
+                        "loop late, and the paper's loop (a 2.2 ms velocity time constant) may "
+                        "diverge; --clock-mode lockstep is the deterministic alternative")
+    zeroed = plant.get("watchdog_samples", 0) / samples
+    if zeroed > MAX_WATCHDOG_FRACTION:
+        warnings.append(f"{zeroed:.1%} of the samples ran under the watchdog's zero torque")
+    return warnings
 
 
 def main(argv=None) -> int:

@@ -19,3 +19,22 @@ def test_main_command_runs_the_loop_and_prints_the_summary(tmp_path):
     assert summary["controller_node"]["commands_published"] >= 2000
     assert 0.0 < summary["controller_node"]["rms_position_error"] < 0.5
     assert summary["plant_node"]["lockstep_timeouts"] == 0
+
+
+def test_summary_warns_when_a_realtime_run_was_not_the_loop_the_paper_assumes(capsys):
+    from svm_friction_ros.launch import loop_warnings, print_summary
+
+    def summary(clock_mode, fresh, watchdog_samples):
+        return {"system": 1, "clock_mode": clock_mode, "duration": 3.0, "out": "out",
+                "plant_node": {"samples_integrated": 3000, "fresh_command_fraction": fresh,
+                               "watchdog_samples": watchdog_samples},
+                "controller_node": {"rms_position_error": 0.05}}
+
+    assert loop_warnings(summary("realtime", 0.972, 20)) == []        # a make demo run
+    assert loop_warnings(summary("lockstep", 0.0, 3000)) == []        # no wall clock to miss
+    late = loop_warnings(summary("realtime", 0.007468, 2885))         # the diverged run, measured
+    assert len(late) == 2
+    assert "0.7% of the samples had a fresh command" in late[0] and "lockstep" in late[0]
+    assert "96.2% of the samples ran under the watchdog" in late[1]
+    print_summary(summary("realtime", 0.5, 0))
+    assert "warning: only 50.0% of the samples had a fresh command" in capsys.readouterr().out
