@@ -26,7 +26,7 @@ from .plant import ServoPlant
 from .plots import plot_error_comparison, plot_friction, plot_torque, plot_tracking
 from .reference import SineReference
 from .simulation import Trajectory, simulate
-from .stability import stability_report
+from .stability import sampled_loop_spectral_radius, stability_report
 from .svr import SplineSVR
 
 PAPER_KP, PAPER_KD = 5.0, 1.0
@@ -147,6 +147,10 @@ def main(argv=None) -> int:
           f"vectors, fitted in {result.model.fit_time_:.2f} s")
     print(f"(19)-(20) hold for kp={PAPER_KP}, kd={PAPER_KD}: {report.stable}; ultimate bound of "
           f"‖(e, ė)‖ (corrected (29)): {report.ultimate_bound:.3g}")
+    radii = [f"{name} {sampled_loop_spectral_radius(mass, PAPER_KP, PAPER_KD, SAMPLE_PERIOD):.5f}"
+             for name, (_, mass, *_) in SYSTEMS.items()]
+    print(f"sampled loop at T = {SAMPLE_PERIOD * 1e3:g} ms, spectral radius (< 1: stable): "
+          f"{', '.join(radii)}")
     passed = True
     for system, required in REQUIRED_RATIO.items():
         ratio = result.rms_ratio(system)
