@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from typing import NamedTuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
@@ -28,7 +29,7 @@ from svm_friction_ros.svr import SplineSVR
 COMPENSATIONS = ("none", "svm")
 REFERENCE_TYPES = ("sine", "staircase")
 BAD_STATE_KINDS = ("wrong_length", "non_finite", "out_of_order", "stamp_jump", "non_finite_torque")
-# name: (default, description) of every live parameter; checked together in _build_controller.
+# name: (default, description) of every live parameter; checked together in _build_settings.
 LIVE_PARAMETERS = {
     "kp": (5.0, "proportional gain kp of (16) [N·m/rad], > 0"),
     "kd": (1.0, "derivative gain kd of (16) [N·m·s/rad], > 0"),
@@ -55,6 +56,13 @@ CHOICES = {"compensation": COMPENSATIONS, "compensation_input": COMPENSATION_INP
            "reference.type": REFERENCE_TYPES}
 
 
+class LiveSettings(NamedTuple):
+    """What the live parameters become, built and swapped as one (between two samples)."""
+    controller: PDSVMController
+    stale_timeout_ns: int
+    max_jump_ns: int
+
+
 class ControllerNode(Node):
     """ROS shell of a PDSVMController: /servo/state → law (16) → /servo/command."""
 
@@ -68,8 +76,7 @@ class ControllerNode(Node):
 
         self._model = None
         self._model_path = None
-        self._controller, self._stale_timeout_ns, self._max_jump_ns = \
-            self._build_controller(self._live_values())
+        self._settings = self._build_settings(self._live_values())
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         qos = loop_qos(self.options.reliability)
@@ -102,8 +109,8 @@ class ControllerNode(Node):
     def _live_values(self) -> dict:
         return {name: self.get_parameter(name).value for name in LIVE_PARAMETERS}
 
-    def _build_controller(self, values: dict) -> tuple[PDSVMController, int]:
-        """A controller for `values`, or ValueError saying which value is wrong and why."""
+    def _build_settings(self, values: dict) -> LiveSettings:
+        """The settings for `values`, or ValueError saying which value is wrong and why."""
         for name, choices in CHOICES.items():
             check_choice(name, values[name], choices)
         # both references are built, so a bad value of the inactive one is refused too
@@ -118,11 +125,11 @@ class ControllerNode(Node):
         estimator = model if values["compensation"] == "svm" else None
         controller = PDSVMController(values["kp"], values["kd"], reference, estimator,
                                      values["compensation_input"], values["torque_limit"])
-        self._check_sampled_loop(values["kp"], values["kd"], values["nominal_mass"],
-                                 values["sample_period"])
         stale_timeout = check_positive("stale_state_timeout", values["stale_state_timeout"])
         max_jump = check_positive("max_stamp_jump", values["max_stamp_jump"])
-        return controller, round(stale_timeout * 1e9), round(max_jump * 1e9)
+        self._check_sampled_loop(values["kp"], values["kd"], values["nominal_mass"],
+                                 values["sample_period"])
+        return LiveSettings(controller, round(stale_timeout * 1e9), round(max_jump * 1e9))
 
     def _check_sampled_loop(self, kp: float, kd: float, mass: float, period: float) -> None:
         """Refuse gains whose sampled loop is unstable on the nominal inertia (the continuous
@@ -159,14 +166,13 @@ class ControllerNode(Node):
         values.update({p.name: p.value for p in parameters if p.name in LIVE_PARAMETERS})
         model, model_path = self._model, self._model_path
         try:
-            controller, stale_timeout_ns, max_jump_ns = self._build_controller(values)
+            settings = self._build_settings(values)
         except (ValueError, TypeError, OSError) as error:
             self._model, self._model_path = model, model_path  # a failed load keeps the current model
             reason = str(error)
             self.get_logger().warn(f"parameters rejected: {reason}")
             return SetParametersResult(successful=False, reason=reason)
-        self._controller, self._stale_timeout_ns, self._max_jump_ns = \
-            controller, stale_timeout_ns, max_jump_ns
+        self._settings = settings
         changed = ", ".join(f"{p.name}={p.value}" for p in parameters)
         self.get_logger().info(f"parameters set: {changed}")
         return SetParametersResult(successful=True)
@@ -186,10 +192,10 @@ class ControllerNode(Node):
         if last is not None and stamp <= last:
             return self._reject_state("out_of_order", stamp, f"not after the last answered state "
                                       f"{last * 1e-9:.6f} s")
-        if last is not None and stamp - last > self._max_jump_ns:
+        if last is not None and stamp - last > self._settings.max_jump_ns:
             return self._reject_state("stamp_jump", stamp, f"{(stamp - last) * 1e-9:.3f} s after the "
                                       f"last answered state, more than max_stamp_jump")
-        out = self._controller.command(stamp_seconds(msg.header.stamp), position, velocity)
+        out = self._settings.controller.command(stamp_seconds(msg.header.stamp), position, velocity)
         if not math.isfinite(out.torque):
             return self._reject_state("non_finite_torque", stamp, f"the law gave {out.torque}")
         command = self._command_msg
@@ -230,12 +236,12 @@ class ControllerNode(Node):
     def _watch_state(self) -> None:
         """No state for stale_state_timeout: the plant is gone. Say so once; commands have
         stopped with the states, and a restarted plant (stamps from 0 again) is accepted."""
-        last = self._last_state_received_ns
-        if self._stale or last is None or time.monotonic_ns() - last <= self._stale_timeout_ns:
+        last, timeout_ns = self._last_state_received_ns, self._settings.stale_timeout_ns
+        if self._stale or last is None or time.monotonic_ns() - last <= timeout_ns:
             return
         self._stale = True
         self._last_stamp_ns = None
-        self.get_logger().error(f"no state for {self._stale_timeout_ns * 1e-9:.3f} s: plant gone, "
+        self.get_logger().error(f"no state for {timeout_ns * 1e-9:.3f} s: plant gone, "
                                 "not publishing commands")
 
     # --- reporting ----------------------------------------------------------------------------
@@ -253,8 +259,9 @@ class ControllerNode(Node):
 
     def _publish_diagnostics(self) -> None:
         figures = self.figures()
-        figures.update({"kp": self._controller.kp, "kd": self._controller.kd,
-                        "compensation": "svm" if self._controller.estimator is not None else "none",
+        controller = self._settings.controller
+        figures.update({"kp": controller.kp, "kd": controller.kd,
+                        "compensation": "svm" if controller.estimator is not None else "none",
                         "model_path": self._model_path or ""})
         if self._stale:
             level, message = DiagnosticStatus.ERROR, "stale state: plant gone, commands stopped"
