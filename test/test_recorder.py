@@ -168,21 +168,14 @@ def test_an_independent_rosbag2_reader_reads_the_recording_to_the_published_valu
     with Reader(bag) as reader:
         topics = {c.topic: c for c in reader.connections}
         assert reader.message_count == sum(c.msgcount for c in reader.connections)
-        assert sum(1 for _ in reader.messages()) == reader.message_count
-        for connection, _, raw in reader.messages():          # every topic decodes, /diagnostics too
-            typestore.deserialize_cdr(raw, connection.msgtype)
-        assert topics["/servo/state"].msgtype == TYPE
-        assert topics["/servo/state"].msgcount == topics["/servo/friction"].msgcount == 500
-        for topic in ("/servo/state", "/servo/friction"):
-            messages = [typestore.deserialize_cdr(raw, connection.msgtype) for connection, _, raw
-                        in reader.messages(connections=[topics[topic]])]
-            assert len(messages) == 500
-            for k, message in enumerate(messages):
-                values = expected_values(k)
-                assert (message.header.stamp.sec, message.header.stamp.nanosec) == \
-                    (values["sec"], values["nanosec"])
-                assert (message.position[0], message.velocity[0], message.effort[0]) == \
-                    (values["position"], values["velocity"], values["effort"])
+        # every message of every topic decodes (/diagnostics too), read once
+        decoded = [(connection.topic, typestore.deserialize_cdr(raw, connection.msgtype))
+                   for connection, _, raw in reader.messages()]
+        assert len(decoded) == reader.message_count
+    assert topics["/servo/state"].msgtype == TYPE
+    assert topics["/servo/state"].msgcount == topics["/servo/friction"].msgcount == 500
+    assert_values(decoded, "/servo/state", 500)
+    assert_values(decoded, "/servo/friction", 500)
 
 
 def test_records_every_topic_exactly_including_late_and_latched_ones(ros_graph, tmp_path):
