@@ -172,6 +172,17 @@ def yaml_payload(marker: Path) -> str:
     return f"!!python/object/apply:os.system ['touch {marker}']"
 
 
+def assert_bag_refused_unrun(bag: Path, names: str, marker: Path, work: Path) -> None:
+    """The reader, bag_report and the trainer all refuse `bag` with a message naming `names`,
+    and the payload never ran (no `marker`)."""
+    with pytest.raises(BagError, match=names):
+        BagReader(bag)
+    for done in run_all(([BIN / "bag_report", bag, "--out", work / "report"], None, None),
+                        ([BIN / "trainer_node", bag, "--model-path", work / "m.json"], None, None)):
+        assert refused_cleanly(done, names), done.stdout + done.stderr
+    assert not marker.exists()
+
+
 def test_python_tags_in_bag_metadata_are_refused_unrun(tmp_path):
     marker = tmp_path / "PWNED"
     bag = write_run_bag(tmp_path / "bag", paper_pd_run(0.2), topics=("/servo/state", "/servo/friction"))
@@ -181,12 +192,7 @@ def test_python_tags_in_bag_metadata_are_refused_unrun(tmp_path):
                                         f"compression_format: {yaml_payload(marker)}")
     assert text != metadata.read_text() and document
     metadata.write_text(text)
-    with pytest.raises(BagError, match="metadata.yaml"):
-        BagReader(bag)
-    for done in run_all(([BIN / "bag_report", bag, "--out", tmp_path / "report"], None, None),
-                        ([BIN / "trainer_node", bag, "--model-path", tmp_path / "m.json"], None, None)):
-        assert refused_cleanly(done, "metadata.yaml"), done.stdout + done.stderr
-    assert not marker.exists()
+    assert_bag_refused_unrun(bag, "metadata.yaml", marker, tmp_path)
 
 
 def test_python_tags_in_a_channels_qos_record_are_refused_unrun(tmp_path):
@@ -205,12 +211,7 @@ def test_python_tags_in_a_channels_qos_record_are_refused_unrun(tmp_path):
         w.add_message(channel_id=channel, log_time=1, publish_time=1,
                       data=serialize_message(JointState(name=["servo"], velocity=[0.1], effort=[0.0])))
         w.finish()
-    with pytest.raises(BagError, match="forged.mcap"):
-        BagReader(forged)
-    for done in run_all(([BIN / "bag_report", forged, "--out", tmp_path / "report"], None, None),
-                        ([BIN / "trainer_node", forged, "--model-path", tmp_path / "m.json"], None, None)):
-        assert refused_cleanly(done, "forged.mcap"), done.stdout + done.stderr
-    assert not marker.exists()
+    assert_bag_refused_unrun(forged, "forged.mcap", marker, tmp_path)
 
 
 # --- nothing in a bag is a path outside the folders the user named ---------------------------
