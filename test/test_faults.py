@@ -4,9 +4,9 @@
 controller reporting a killed plant are in test_nodes.py; recorder SIGINT/SIGTERM and SIGKILL
 against a test publisher in test_recorder.py.)
 
-- recorder SIGKILLed after a realtime plant + controller run, its last chunk open: `bag_repair` makes the
-  bag whole, the recovered samples are gap-free, and the samples lost to the kill (what the plant
-  had published by then minus what was recovered) are at most one chunk's worth;
+- recorder SIGKILLed after a realtime plant + controller run, its last chunk open: `bag_repair`
+  makes the bag whole, the recovered samples are gap-free, and the samples lost to the kill (what
+  the plant published minus what was recovered) are at most one chunk's worth;
 - truncated, corrupt, empty and wrong-version model files (and a folder) offered to a running
   controller are refused naming the file, the model in use stays in use;
 - output that cannot be written is reported at start: the trainer's model path, the loop nodes'
@@ -77,8 +77,9 @@ def test_recorder_sigkill_mid_run_loses_at_most_one_chunk_of_the_plants_samples(
         ros_graph, ros_probe, tmp_path):
     """The plant starts once the recorder subscribes (its start gate). After 2 s of the loop the
     plant is stopped cleanly, so that "published by the kill" is the plant's own exact count (its
-    report), on a loaded machine too; once the recorder reports it has taken every one of them, it is SIGKILLed with its current chunk still open. The repaired
-    bag must end at most one chunk short of what the plant published."""
+    report), on a loaded machine too; once the recorder reports it has taken every one of them,
+    it is SIGKILLed with its current chunk still open. The repaired bag must end at most one
+    chunk short of what the plant published."""
     from svm_friction_ros.bag import BagReader, read_joint_states
 
     chunk_size = 16 * 1024
@@ -207,6 +208,14 @@ def test_trainer_refuses_an_unwritable_model_folder_before_reading_the_bag(tmp_p
     print(f"trainer refused {model_path} after {time.monotonic() - started:.1f} s")
 
 
+def assert_refused_at_start(process, *texts: str) -> None:
+    """The node exits by itself with status 1, its output says `texts`, and no traceback."""
+    wait_for(lambda: not process.alive(), STARTUP, what=f"{process.name} to refuse to start")
+    assert process.proc.returncode == 1
+    output = process.output()
+    assert all(text in output for text in texts) and "Traceback" not in output, output
+
+
 @pytest.mark.parametrize("node", ["plant_node", "controller_node"])
 @pytest.mark.parametrize("place", ["under_a_file", "in_proc", "a_folder"])
 def test_loop_nodes_refuse_an_unwritable_report_file_at_start(ros_graph, tmp_path, node, place):
@@ -216,10 +225,7 @@ def test_loop_nodes_refuse_an_unwritable_report_file_at_start(ros_graph, tmp_pat
     else:
         report = unwritable_places(tmp_path)[place] / "report.json"
     process = ros_graph.start(node, SYSTEM1, params={"report_file": str(report)})
-    wait_for(lambda: not process.alive(), STARTUP, what=f"{node} to refuse {report}")
-    assert process.proc.returncode == 1
-    assert f"{node}: cannot start: report_file {report}" in process.output()
-    assert "Traceback" not in process.output()
+    assert_refused_at_start(process, f"{node}: cannot start: report_file {report}")
 
 
 @pytest.mark.parametrize("node, params, says", [
@@ -229,19 +235,13 @@ def test_loop_nodes_refuse_an_unwritable_report_file_at_start(ros_graph, tmp_pat
 ])
 def test_loop_nodes_refuse_bad_start_parameters_in_one_line(ros_graph, node, params, says):
     process = ros_graph.start(node, SYSTEM1, params=params)
-    wait_for(lambda: not process.alive(), STARTUP, what=f"{node} to refuse {params}")
-    assert process.proc.returncode == 1
-    output = process.output()
-    assert f"{node}: cannot start:" in output and says in output, output
-    assert "Traceback" not in output
+    assert_refused_at_start(process, f"{node}: cannot start:", says)
 
 
 def test_recorder_refuses_a_bag_folder_in_proc(ros_graph):
     output = Path("/proc/svm_friction_test_bag")
     recorder = ros_graph.start("recorder_node", params={"output": str(output)})
-    wait_for(lambda: not recorder.alive(), STARTUP, what="recorder to refuse the output folder")
-    assert recorder.proc.returncode == 1
-    assert str(output) in recorder.output() and "Traceback" not in recorder.output()
+    assert_refused_at_start(recorder, str(output))
 
 
 # --- a loop that runs away ---------------------------------------------------------------------
