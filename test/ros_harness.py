@@ -42,6 +42,26 @@ def private_domain_id() -> int:
     return random.Random().randint(101, 149)
 
 
+def stamp_ns(msg) -> int:
+    """A message's header stamp in nanoseconds (the plant's sample time k·T)."""
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def latest_status(diagnostics, prefix: str):
+    """(level, message, values) of the newest /diagnostics status whose name starts with prefix."""
+    for array in reversed(diagnostics):
+        for status in array.status:
+            if status.name.startswith(prefix):
+                return status.level, status.message, {kv.key: kv.value for kv in status.values}
+    return None
+
+
+def latest_values(diagnostics, prefix: str) -> dict | None:
+    """The key/values of that status, or None before it was received."""
+    status = latest_status(diagnostics, prefix)
+    return status[2] if status else None
+
+
 def wait_for(condition, timeout: float, interval: float = 0.02, what: str = "condition"):
     """Poll `condition()` until it returns a truthy value or the deadline passes."""
     deadline = time.monotonic() + timeout

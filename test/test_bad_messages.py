@@ -26,7 +26,8 @@ from hypothesis import strategies as st
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from ros_harness import CONFIG, RosGraph, RosProbe, graph_with_probe, private_domain_id
+from ros_harness import (CONFIG, RosGraph, RosProbe, graph_with_probe, latest_values,
+                         private_domain_id, stamp_ns)
 
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.reference import SineReference
@@ -36,18 +37,6 @@ STARTUP = 30.0
 KINDS = ("wrong_length", "non_finite", "out_of_order", "stamp_jump", "non_finite_torque")
 MAX_STAMP_JUMP_NS = 1_000_000_000        # max_stamp_jump given to the controller, 1 s
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-
-
-def stamp_ns(msg) -> int:
-    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-
-
-def latest_values(diagnostics, prefix: str) -> dict | None:
-    for array in reversed(diagnostics):
-        for status in array.status:
-            if status.name.startswith(prefix):
-                return {kv.key: kv.value for kv in status.values}
-    return None
 
 
 class ControllerContract:

@@ -29,7 +29,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 
 from param_client import ParameterClient
-from ros_harness import BIN, CONFIG, wait_for
+from ros_harness import BIN, CONFIG, latest_values, stamp_ns, wait_for
 from simulated_bags import paper_pd_run, write_run_bag
 from svm_friction_ros.friction import LuGreFriction
 from svm_friction_ros.svr import SplineSVR
@@ -38,16 +38,9 @@ SYSTEM1 = CONFIG / "system1_lugre.yaml"
 STARTUP = 30.0
 
 
-def stamp_ns(msg) -> int:
-    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-
-
 def recorder_counts(diagnostics) -> dict:
-    for array in reversed(diagnostics):
-        for status in array.status:
-            if status.name.startswith("recorder"):
-                return {kv.key: int(kv.value) for kv in status.values}
-    return {}
+    """Messages recorded per topic, from the recorder's newest /diagnostics status."""
+    return {topic: int(n) for topic, n in (latest_values(diagnostics, "recorder") or {}).items()}
 
 
 def states_per_chunk(damaged: Path, topic: str) -> int:

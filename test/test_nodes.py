@@ -10,7 +10,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from ros_harness import CONFIG, wait_for
+from ros_harness import CONFIG, latest_status, stamp_ns, wait_for
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import friction_from_parameters
 from svm_friction_ros.nodes.plant_node import RECORDED_LOOP_TOPICS
@@ -24,19 +24,6 @@ STARTUP = 30.0   # node processes import numpy, scipy and rclpy on a shared, loa
 # the probe's reader queue for 1 kHz topics: 30 s of samples, so that a probe behind the loop
 # receives them late but never has the oldest overwritten (KEEP_LAST drops from the front)
 PROBE_DEPTH = 30_000
-
-
-def stamp_ns(msg) -> int:
-    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-
-
-def latest_status(messages, prefix: str):
-    """(level, message, values) of the newest /diagnostics status whose name starts with prefix."""
-    for array in reversed(messages):
-        for status in array.status:
-            if status.name.startswith(prefix):
-                return status.level, status.message, {kv.key: kv.value for kv in status.values}
-    return None
 
 
 def by_stamp(messages) -> dict:
@@ -63,9 +50,9 @@ def realtime_loop(ros_graph, ros_probe):
     topics["diagnostics"] = ros_probe.collect(DiagnosticArray, "/diagnostics")
     nodes = {"controller": ros_graph.start("controller_node", SYSTEM1),
              "plant": ros_graph.start("plant_node", SYSTEM1)}
-    # the probe (a participant older than the nodes) often learns of the plant only at its own
-    # periodic announcement, ~3.5 s after it was created, long after the loop runs: wait until it
-    # receives every loop stream, not only until the loop runs
+    # the probe, a participant that exists before the nodes, often learns of the plant ~3.5 s
+    # late (bench/bench_discovery.py), long after the loop runs: wait until it receives every
+    # loop stream, not only until the loop runs
     ros_probe.spin_until(lambda: len(topics["command"]) > 200 and topics["state"] and topics["error"],
                          STARTUP, "commands flowing and the probe receiving every loop topic")
     return nodes, topics

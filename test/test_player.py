@@ -11,7 +11,7 @@ from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from ros_harness import wait_for
+from ros_harness import stamp_ns, wait_for
 from svm_friction_ros.bag import BagReader, BagWriter
 from svm_friction_ros.bag.metadata import qos_profile_record
 from test_recorder import (STARTUP, assert_values, final_output, published_count, start_publisher,
@@ -196,7 +196,3 @@ def quiet_for(received: list, seconds: float):
         return time.monotonic() - last["since"] > seconds
 
     return quiet
-
-
-def stamp_ns(message) -> int:
-    return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
