@@ -6,6 +6,7 @@ import signal
 import time
 
 import numpy as np
+from scipy.stats import theilslopes
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
@@ -22,14 +23,15 @@ START_NS = 1_700_000_000_000_000_000
 RELIABLE = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
 
 
-def write_bag(bag_dir, count: int = 1000):
-    """/servo/state at 1 kHz with a 20 ms pause every 250 samples, /servo/friction every 10th."""
+def write_bag(bag_dir, count: int = 1000, period_ns: int = 1_000_000):
+    """/servo/state every period (1 kHz) with a 20 ms pause every 250 samples, /servo/friction
+    every 10th."""
     offered = [qos_profile_record("keep_last", 10, "reliable", "volatile")]
     with BagWriter(bag_dir, chunk_size=8192) as writer:
         state = writer.add_topic("/servo/state", TYPE, offered)
         friction = writer.add_topic("/servo/friction", TYPE, offered)
         for k in range(count):
-            log_time = START_NS + k * 1_000_000 + (k // 250) * 20_000_000
+            log_time = START_NS + k * period_ns + (k // 250) * 20_000_000
             message = JointState(name=["joint"], position=[float(k)])
             writer.write(state, log_time, serialize_message(message))
             if k % 10 == 0:
@@ -47,20 +49,19 @@ def collect_with_arrival(probe, msg_type, topic):
     return received
 
 
-def timing_errors_ms(arrivals_ns, bag_times_ns, rate: float = 1.0) -> np.ndarray:
-    """Publish time minus due time (bag time / rate), after removing the constant start offset."""
-    arrivals = np.asarray(arrivals_ns, dtype=float)
-    due = (np.asarray(bag_times_ns, dtype=float) - bag_times_ns[0]) / rate
-    lateness = arrivals - arrivals[0] - due
-    return (lateness - np.median(lateness)) / 1e6
+def replay_timing(publish_ns, bag_times_ns, rate: float = 1.0, windows: int = 20):
+    """(speed ratio, lateness in ms) of a replay against its bag.
 
-
-def speed_ratio(arrivals_ns, bag_times_ns, rate: float = 1.0) -> float:
-    """Replay duration over due duration, robust to stalls: the median slope over pairs half
-    the stream apart."""
-    arrivals, due = np.asarray(arrivals_ns, dtype=float), np.asarray(bag_times_ns, dtype=float) / rate
-    half = len(arrivals) // 2
-    return float(np.median((arrivals[half:2 * half] - arrivals[:half]) / (due[half:2 * half] - due[:half])))
+    A player can be late (not scheduled on a loaded machine) but never early, so the schedule it
+    keeps shows in its least-late message of each window: the speed ratio is 1 + the Theil-Sen
+    slope of those minima over bag time (robust to windows the player spent starved), and the
+    lateness of every message is measured from that line."""
+    due = np.asarray(bag_times_ns, dtype=float) / rate
+    offset = np.asarray(publish_ns, dtype=float) - due
+    windows_of = np.array_split(np.arange(len(offset)), windows)
+    best = [w[np.argmin(offset[w])] for w in windows_of]
+    slope, intercept, _, _ = theilslopes(offset[best], due[best])
+    return 1.0 + slope, (offset - (intercept + slope * due)) / 1e6
 
 
 def play(graph, bag, **params):
@@ -84,18 +85,16 @@ def test_recorded_stream_replays_with_its_content_and_timing(ros_graph, ros_prob
     wait_for(lambda: not player.alive(), 20.0, what="player to finish")
     assert player.proc.returncode == 0
     assert_values([("/servo/state", m) for _, m in received], "/servo/state", 1500)
-    errors = np.abs(timing_errors_ms([t for t, _ in received], log_times))
-    p50, p90, p99 = np.percentile(errors, [50, 90, 99])
-    span = speed_ratio([t for t, _ in received], log_times)
-    print(f"replay timing vs recording: |error| p50 {p50:.3f} ms, p90 {p90:.3f} ms, p99 {p99:.3f} ms, "
-          f"max {errors.max():.3f} ms; speed ratio {span:.4f}")
-    # the median holds the recorded timing; the tail is scheduling stalls of a shared, loaded
-    # machine (the player then catches up), so only most messages are asked to be within 5 ms
-    assert p50 < 1.0 and np.mean(errors < 5.0) > 0.75 and abs(span - 1) < 0.02
+    ratio, lateness = replay_timing([t for t, _ in received], log_times)
+    p50, p90, p99 = np.percentile(lateness, [50, 90, 99])
+    print(f"replay vs recording: speed ratio {ratio:.5f}; lateness p50 {p50:.3f} ms, p90 {p90:.3f} ms, "
+          f"p99 {p99:.3f} ms, max {lateness.max():.3f} ms")
+    # the tail is the player waiting for a CPU of a shared, loaded machine; it then catches up
+    assert abs(ratio - 1) < 0.01 and p50 < 1.0
 
 
 def test_rate_start_offset_and_topic_filter(ros_graph, ros_probe, tmp_path):
-    bag = write_bag(tmp_path / "bag")
+    bag = write_bag(tmp_path / "bag", period_ns=4_000_000)  # 4 s of bag, played in 0.9 s
     with BagReader(bag) as reader:
         expected = [(m.log_time, state.position[0]) for m, state in reader.decoded(["/servo/state"])
                     if m.log_time >= START_NS + 500_000_000]
@@ -106,11 +105,9 @@ def test_rate_start_offset_and_topic_filter(ros_graph, ros_probe, tmp_path):
     ros_probe.spin_until(lambda: len(states) >= len(expected), 5.0, "replayed states")
     assert [m.position[0] for _, m in states] == [position for _, position in expected]
     assert not friction
-    errors = np.abs(timing_errors_ms([t for t, _ in states], [t for t, _ in expected], rate=4.0))
-    print("rate 4 timing |error| p50, p99 (ms):", np.percentile(errors, [50, 99]))
-    assert np.percentile(errors, 50) < 1.0
-    span = speed_ratio([t for t, _ in states], [t for t, _ in expected], rate=4.0)
-    assert abs(span - 1) < 0.05
+    ratio, lateness = replay_timing([t for t, _ in states], [t for t, _ in expected], rate=4.0)
+    print(f"rate 4: speed ratio {ratio:.5f}; lateness p50, p99 (ms): {np.percentile(lateness, [50, 99])}")
+    assert abs(ratio - 1) < 0.01 and np.median(lateness) < 1.0
 
 
 def test_loop_and_clock_from_bag_time(ros_graph, ros_probe, tmp_path):
