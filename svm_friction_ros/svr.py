@@ -60,6 +60,9 @@ SOLVERS = ("sparse", "dense")
 BACKENDS = ("clarabel", "osqp")
 DEFAULT_BACKEND = {"sparse": "clarabel", "dense": "osqp"}
 REFINE_MAX_ITER = 2
+TUBE_EDGE = 0.01
+"""A residual within this fraction of ε of the tube's edge counts as on the tube: two solvers at
+their default tolerances agree on the support vectors of 300 samples at 1 %, not at 0.1 %."""
 DEFAULT_TOL = {"sparse": {"clarabel": 1e-9, "osqp": 1e-8},
                "dense": {"clarabel": 1e-8, "osqp": 1e-6}}   # 1e-9: "InsufficientProgress"
 
@@ -300,7 +303,12 @@ class SplineSVR:
     knot_values_ / knot_slopes_ (f and f' at the knots), support_ (sample indices),
     support_vectors_ (velocities), dual_coef_ (α* − α of the support vectors), objective_
     (primal (9) value ½‖w‖² + C·Σ(ξ + ξ*)), dual_objective_ (value of (11), = −objective_ at the
-    optimum), fit_time_ (s), n_iter_, status_ (the QP solver's), n_samples_, max_abs_residual_.
+    optimum), fit_time_ (s), n_iter_, status_ (the QP solver's), n_samples_, max_abs_residual_,
+    n_on_tube_ (samples on or outside the ε-tube: the support vectors of the exact optimum).
+
+    An interior-point solution leaves every multiplier non-zero (inside the tube ~1e-9·C, growing
+    towards the tube's edge), so support_ covers all samples and (14) needs them all; how many
+    samples the fit really rests on is n_on_tube_: |f(x_i) − y_i| ≥ (1 − TUBE_EDGE)·ε.
     """
 
     def __init__(self, C: float = 1e5, epsilon: float = 1e-4, offset: float | None = None,
@@ -431,7 +439,9 @@ class SplineSVR:
         self.n_samples_ = int(len(v))
         self.velocity_range_ = (float(v.min()), float(v.max()))
         self._build_fast_path()
-        self.max_abs_residual_ = float(np.max(np.abs(self.predict(v) - y)))
+        residual = np.abs(self.predict(v) - y)
+        self.max_abs_residual_ = float(residual.max())
+        self.n_on_tube_ = int(np.count_nonzero(residual >= (1.0 - TUBE_EDGE) * eps))
         self.fit_time_ = time.perf_counter() - started
         return self
 
@@ -518,6 +528,7 @@ class SplineSVR:
             "dual_coef": self.dual_coef_.tolist(),
             "training": {"n_samples": self.n_samples_, "n_knots": int(len(self.knots_)),
                          "n_support": int(len(self.support_vectors_)),
+                         "n_on_tube": self.n_on_tube_,
                          "velocity_range": list(self.velocity_range_),
                          "objective": self.objective_, "dual_objective": self.dual_objective_,
                          "max_abs_residual": self.max_abs_residual_,
@@ -665,7 +676,7 @@ class SplineSVR:
         model.support_vectors_, model.dual_coef_ = sv, dc
         model.support_ = None        # training-set indices are not part of the file
         info = {}
-        for key, kind in (("n_samples", int), ("n_knots", int), ("n_support", int),
+        for key, kind in (("n_samples", int), ("n_knots", int), ("n_support", int), ("n_on_tube", int),
                           ("n_iter", int), ("objective", float), ("dual_objective", float),
                           ("max_abs_residual", float), ("fit_time_s", float),
                           ("solver", str), ("status", str)):
@@ -689,6 +700,7 @@ class SplineSVR:
         model.fit_time_ = float(nan if info["fit_time_s"] is None else info["fit_time_s"])
         model.n_iter_ = int(info["n_iter"] or 0)
         model.n_samples_ = int(info["n_samples"] or 0)
+        model.n_on_tube_ = None if info["n_on_tube"] is None else int(info["n_on_tube"])
         model.status_ = info["status"] or ""
         model.solver_ = info["solver"] or ""
         model.velocity_range_ = (float(vr[0]), float(vr[1]))

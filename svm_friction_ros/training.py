@@ -54,7 +54,7 @@ class TrainingReport:
             f"source            {self.source}",
             f"pairs extracted   {self.pairs_extracted}",
             f"samples used      {self.samples_used}",
-            f"support vectors   {self.support_vectors}",
+            f"support vectors   {self.support_vectors} (on or outside the epsilon-tube)",
             f"C, epsilon        {self.C:g}, {self.epsilon:g}",
             f"fit error (training set)  rms {used.rms:.3e}  max {used.max:.3e}  "
             f"max |v|>{JUMP_HALF_WIDTH} {used.max_away_from_jump:.3e}",
@@ -74,7 +74,7 @@ def train(pairs: Pairs, C: float = 1e5, epsilon: float = 1e-4, bins: int = 0,
     solve_time = time.perf_counter() - started
     report = TrainingReport(
         source=used.source, pairs_extracted=len(pairs), samples_used=len(used),
-        support_vectors=int(len(model.support_vectors_)), C=C, epsilon=epsilon,
+        support_vectors=model.n_on_tube_, C=C, epsilon=epsilon,
         error_on_training_set=FitError.of(model, used), error_on_all_pairs=FitError.of(model, pairs),
         solve_time_s=solve_time)
     return model, report

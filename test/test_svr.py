@@ -178,6 +178,19 @@ def test_fit_agrees_with_reference_solution(data300, sparse300, reference300):
     assert np.median(np.abs(sparse300.predict(v) - ref_fit)) < 5e-5
 
 
+def test_support_vectors_on_the_tube_match_the_reference_multipliers(data300, sparse300,
+                                                                     reference300):
+    """The interior-point fit leaves a multiplier on every sample; the samples it rests on are the
+    ones on or outside the tube.  The reference's multipliers fall from 6e-8·C to 2e-15·C: 21
+    support vectors, the smallest of them degenerate (zero multiplier on the tube's edge), so the
+    count from the residuals may miss it."""
+    _, beta = reference300
+    reference_count = int(np.sum(np.abs(beta) > 1e-9 * C))
+    assert np.sum(np.abs(beta) > 1e-12 * C) == reference_count     # a clean gap
+    assert len(sparse300.support_) == 300
+    assert reference_count - 1 <= sparse300.n_on_tube_ <= reference_count
+
+
 def test_intercept_is_13_on_free_support_vectors(data300, sparse300):
     v, y = data300
     m = sparse300
@@ -302,7 +315,7 @@ def test_model_round_trip_is_exact(tmp_path, sparse300, data300):
     loaded = SplineSVR.load(path)
     for name in ("knots_", "knot_values_", "knot_slopes_", "support_vectors_", "dual_coef_"):
         np.testing.assert_array_equal(getattr(loaded, name), getattr(sparse300, name))
-    for name in ("offset_", "intercept_", "linear_coef_", "objective_", "C", "epsilon"):
+    for name in ("offset_", "intercept_", "linear_coef_", "objective_", "n_on_tube_", "C", "epsilon"):
         assert getattr(loaded, name) == getattr(sparse300, name)
     grid = np.linspace(-1.5, 1.5, 301)
     assert [loaded.predict_one(x) for x in grid] == [sparse300.predict_one(x) for x in grid]

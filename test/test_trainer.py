@@ -1,5 +1,6 @@
 """The trainer node as a real process: a bag of a system-1 PD run in, a model that knows the
 friction out; bad input refused with one line naming the file or topic, nothing overwritten."""
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -37,8 +38,9 @@ def test_trained_model_matches_the_lugre_static_friction(pd_run_bag, tmp_path):
     v = np.linspace(-0.9, 0.9, 181)
     v = v[np.abs(v) > 0.1]
     np.testing.assert_allclose(model.predict(v), LuGreFriction.table1().static_map(v), atol=5e-3)
-    report = (tmp_path / "friction.json.report.json").read_text()
-    assert '"samples_used": ' in report and '"solve_time_s"' in report
+    report = json.loads((tmp_path / "friction.json.report.json").read_text())
+    assert report["samples_used"] == model.n_samples_ and report["solve_time_s"] > 0
+    assert report["support_vectors"] == model.n_on_tube_ < report["samples_used"] // 2
 
 
 def test_ros_parameters_select_the_bag_and_the_dynamics_source(pd_run_bag, tmp_path):
