@@ -2,7 +2,11 @@
 the rate, start offset, topic filter, looping and /clock options do what they say."""
 from __future__ import annotations
 
+import json
+import os
 import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -64,6 +68,22 @@ def replay_timing(publish_ns, bag_times_ns, rate: float = 1.0, windows: int = 20
     return 1.0 + slope, (offset - (intercept + slope * due)) / 1e6
 
 
+def may_raise_priority() -> bool:
+    """Whether a process of this user may take SCHED_FIFO (root, CAP_SYS_NICE or rtprio limit)."""
+    probe = subprocess.run([sys.executable, "-c", "import os; os.sched_setscheduler(0, "
+                            "os.SCHED_FIFO, os.sched_param(1))"], capture_output=True)
+    return probe.returncode == 0
+
+
+def assert_fifo_or_told_why(node):
+    """Every thread of the node runs SCHED_FIFO, or (where not permitted) its log says so."""
+    if may_raise_priority():
+        threads = [int(t) for t in os.listdir(f"/proc/{node.proc.pid}/task")]
+        assert {os.sched_getscheduler(t) for t in threads} == {os.SCHED_FIFO}
+    else:
+        assert "not permitted" in node.output()
+
+
 def play(graph, bag, **params):
     return graph.start("player_node", params={"bag": str(bag), "wait_for_subscribers": 1, **params})
 
@@ -80,10 +100,15 @@ def test_recorded_stream_replays_with_its_content_and_timing(ros_graph, ros_prob
     assert len(log_times) == 1500
 
     received = collect_with_arrival(ros_probe, JointState, "/servo/state")
-    player = play(ros_graph, bag, start_delay=0.3)  # new DDS connections settle first
+    report = tmp_path / "player.json"
+    player = play(ros_graph, bag, start_delay=0.3,  # new DDS connections settle first
+                  report_file=str(report))
     ros_probe.spin_until(lambda: len(received) >= 1500, STARTUP + 10, "1500 replayed states")
     wait_for(lambda: not player.alive(), 20.0, what="player to finish")
     assert player.proc.returncode == 0
+    own = json.loads(report.read_text())   # the player's own account of its lateness
+    assert own["published"] == 1500 and own["lateness_p50_us"] < 1000
+    assert 0 <= own["lateness_p50_us"] <= own["lateness_p99_us"] <= own["lateness_max_us"]
     assert_values([("/servo/state", m) for _, m in received], "/servo/state", 1500)
     ratio, lateness = replay_timing([t for t, _ in received], log_times)
     p50, p90, p99 = np.percentile(lateness, [50, 90, 99])
@@ -115,9 +140,10 @@ def test_loop_and_clock_from_bag_time(ros_graph, ros_probe, tmp_path):
     states = collect_with_arrival(ros_probe, JointState, "/servo/state")
     clock = collect_with_arrival(ros_probe, Clock, "/clock")
     player = play(ros_graph, bag, loop=True, rate=2.0, clock_frequency=100.0,
-                  include_regex="/servo/state")
+                  include_regex="/servo/state", realtime_priority=10)
     ros_probe.spin_until(lambda: len(states) > 700, STARTUP + 10, "more than two passes")
     assert player.alive()
+    assert_fifo_or_told_why(player)
     assert player.stop(signal.SIGINT) == 0
     assert "published" in final_output(player)
     positions = [m.position[0] for _, m in states]

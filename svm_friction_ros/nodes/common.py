@@ -208,12 +208,17 @@ def declare_loop_parameters(node) -> LoopOptions:
     check_choice("executor", executor, EXECUTORS)
     check_choice("qos.reliability", reliability, RELIABILITIES)
     check_report_file(report_file)
+    apply_scheduling_or_warn(node, cpu, priority)
+    return LoopOptions(executor, reliability, report_file)
+
+
+def apply_scheduling_or_warn(node, cpu: int, priority: int) -> None:
+    """apply_scheduling; where the user may not raise the priority, say so and run normally."""
     try:
         apply_scheduling(cpu, priority)
     except PermissionError:
         node.get_logger().warn(f"realtime_priority {priority}: not permitted for this user "
                                "(needs root or CAP_SYS_NICE / rtprio limits); normal scheduling")
-    return LoopOptions(executor, reliability, report_file)
 
 
 # --- parameters ---------------------------------------------------------------------------------

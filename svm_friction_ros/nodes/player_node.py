@@ -5,7 +5,9 @@ each at `start + (log_time - first) / rate`, with the QoS the recorded publisher
 (rosbag2's rule: their common profile, else reliable/volatile). Options: `rate` (changeable
 while playing), `start_offset`, `loop`, include/exclude topic patterns, `clock_frequency`
 (publish /clock from bag time, replacing any recorded /clock), and a start that waits for
-subscribers. When playback ends it waits for reliable subscribers to acknowledge, then exits.
+subscribers. When playback ends it waits for reliable subscribers to acknowledge, then exits,
+saying how late its messages went out (`report_file` has the figures as JSON). On a loaded
+machine `realtime_priority` (SCHED_FIFO) keeps the playback thread on time.
 """
 from __future__ import annotations
 
@@ -24,10 +26,12 @@ from rosgraph_msgs.msg import Clock
 
 from svm_friction_ros.bag import BagError, BagReader, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import message_class, publisher_qos
-from svm_friction_ros.nodes.common import (create_or_report, declare_all, describe,
-                                            init_stoppable, time_msg)
+from svm_friction_ros.nodes.common import (MicrosecondHistogram, apply_scheduling_or_warn,
+                                            check_report_file, create_or_report, declare_all,
+                                            describe, init_stoppable, time_msg, write_report)
 
 CLOCK_TOPIC = "/clock"
+LATENESS_CEILING_US = 1_000_000   # lateness histogram in 1 µs bins up to 1 s (beyond: the max)
 
 
 class PlayerConfigError(ValueError):
@@ -71,15 +75,18 @@ class PlayerNode(Node):
         self._declare_parameters()
         p = {name: self.get_parameter(name).value for name in (
             "bag", "rate", "start_offset", "loop", "include_regex", "exclude_regex",
-            "clock_frequency", "queue_depth", "start_delay", "wait_for_subscribers")}
+            "clock_frequency", "queue_depth", "start_delay", "wait_for_subscribers",
+            "realtime_priority", "report_file")}
         if not p["bag"]:
             raise PlayerConfigError("parameter 'bag' (bag folder or .mcap file) is required")
+        check_report_file(p["report_file"])
         try:
             topic_filter = TopicFilter(p["include_regex"], p["exclude_regex"], include_hidden=True)
             self._bag = BagReader(p["bag"])
         except (BagError, ValueError) as error:
             raise PlayerConfigError(str(error)) from None
         self._options = p
+        self.report_file = p["report_file"]
         self._timeline = PlaybackClock(p["rate"])
         self._clock_period_ns = int(1e9 / p["clock_frequency"]) if p["clock_frequency"] > 0 else 0
         self._clock_publisher = (self.create_publisher(Clock, CLOCK_TOPIC, 10)
@@ -98,6 +105,8 @@ class PlayerNode(Node):
             raise PlayerConfigError(f"{self._bag.path}: no topic to play (bag has "
                                     f"{', '.join(sorted(self._bag.topics)) or 'none'})")
         self.published = 0
+        self.lateness = MicrosecondHistogram(LATENESS_CEILING_US)
+        apply_scheduling_or_warn(self, -1, p["realtime_priority"])
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(f"playing {self._bag.path}: {', '.join(self._topic_publishers)} at "
                                f"rate {p['rate']}")
@@ -123,6 +132,11 @@ class PlayerNode(Node):
             ("wait_for_subscribers", 0, describe(
                 "before playing, wait until every played topic has this many subscribers",
                 low=0, high=1000, integer=True, read_only=True)),
+            ("realtime_priority", 0, describe("SCHED_FIFO priority of the process (0: normal "
+                                              "scheduling)", low=0, high=99, integer=True,
+                                              read_only=True)),
+            ("report_file", "", describe("write the end-of-run figures here as JSON ('' : none)",
+                                         read_only=True)),
         ]
         declare_all(self, declarations)
 
@@ -168,9 +182,15 @@ class PlayerNode(Node):
                 next_tick += self._clock_period_ns
             if not self._wait(self._timeline.seconds_until(message.log_time)):
                 return True
+            self.lateness.add(int(-1e9 * self._timeline.seconds_until(message.log_time)))
             self._topic_publishers[message.topic].publish(message.data)
             self.published += 1
         return True
+
+    def figures(self, seconds: float) -> dict:
+        """What the run's end reports: messages published and how late they went out."""
+        return {"published": self.published, "duration_s": seconds,
+                **self.lateness.summary("lateness")}
 
     def wait_for_acknowledgements(self, timeout: float = 5.0) -> None:
         for publisher in self._topic_publishers.values():
@@ -209,8 +229,12 @@ def main(args=None) -> int:
         node.wait_for_acknowledgements()
         if failure:
             node.get_logger().error(str(failure[0]))
-        node.get_logger().info(f"published {node.published} messages in "
-                               f"{time.monotonic() - started:.3f} s")
+        figures = node.figures(time.monotonic() - started)
+        node.get_logger().info(
+            f"published {figures['published']} messages in {figures['duration_s']:.3f} s; late by "
+            f"p50 {figures['lateness_p50_us']:.0f} µs, p99 {figures['lateness_p99_us']:.0f} µs, "
+            f"max {figures['lateness_max_us']:.0f} µs")
+        write_report(node.report_file, figures)
         node.close()
         executor.shutdown()
         node.destroy_node()
