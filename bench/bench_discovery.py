@@ -5,21 +5,28 @@ processes; this measures, per run, the time from starting the plant process to t
 in-process observer counts a /servo/state publisher, against the same figure for an observer in
 a separate process started at the same time as the in-process one (the baseline), and the sample
 at which the controller's first command reached the plant (node process to node process).
-Times are CLOCK_MONOTONIC, which all processes of the machine share.
+Times are CLOCK_MONOTONIC, which all processes of the machine share. Each run is done twice,
+in a fresh process each: with Fast DDS's defaults and with the package's participant profile
+(config/fastdds_discovery.xml), alternating, so both see the same machine.
 
-    .venv/bin/python bench/bench_discovery.py --runs 10
+    .venv/bin/python bench/bench_discovery.py --runs 8
 """
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import re
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
 from ros_harness import CONFIG, RosGraph, RosProbe, wait_for  # noqa: E402
+
+from svm_friction_ros.launch import DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE, package_config  # noqa: E402
 
 SYSTEM1 = CONFIG / "system1_lugre.yaml"
 OBSERVER = """
@@ -56,26 +63,51 @@ def one_run(log_dir: Path, timeout: float = 20.0) -> dict:
         graph.close()
 
 
+EMPTY_PROFILE = ('<?xml version="1.0" encoding="UTF-8" ?>\n<profiles xmlns='
+                 '"http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"/>\n')
+
+
+def run_in_child(profile: Path, logs: Path) -> dict:
+    """One run in a fresh process: Fast DDS reads its profile once per process."""
+    env = dict(os.environ, **{FASTDDS_PROFILE_VARIABLE: str(profile)})
+    done = subprocess.run([sys.executable, __file__, "--one-run", "--logs", str(logs)], env=env,
+                          capture_output=True, text=True, timeout=120)
+    if done.returncode != 0:
+        sys.exit(f"a run failed:\n{done.stdout}{done.stderr}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=10)
+    parser.add_argument("--runs", type=int, default=10, help="runs per profile, alternating")
     parser.add_argument("--logs", type=Path, default=Path("/tmp/bench_discovery"))
+    parser.add_argument("--one-run", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     args.logs.mkdir(parents=True, exist_ok=True)
-    runs = []
+    if args.one_run:
+        print(json.dumps(one_run(args.logs)))
+        return 0
+    empty = args.logs / "fastdds_defaults.xml"
+    empty.write_text(EMPTY_PROFILE)
+    profiles = {"Fast DDS defaults": empty, "package profile": package_config(DISCOVERY_PROFILE)}
+    runs = {name: [] for name in profiles}
     for k in range(args.runs):
-        run = one_run(args.logs)
-        runs.append(run)
-        print(f"run {k}: in-test-process observer {run['in_process']:.2f} s, observer process "
-              f"{run['process']:.2f} s after the plant started; controller's first command for "
-              f"sample {run['first_command_sample']}", flush=True)
-    in_process = [r["in_process"] for r in runs]
-    process = [r["process"] for r in runs]
-    print(f"median: in-test-process observer {statistics.median(in_process):.2f} s, observer "
-          f"process {statistics.median(process):.2f} s (ratio "
-          f"{statistics.median(in_process) / statistics.median(process):.1f}); "
-          f"{sum(t > 2.0 for t in in_process)} / {len(runs)} in-process and "
-          f"{sum(t > 2.0 for t in process)} / {len(runs)} process observers took over 2 s")
+        for name, profile in profiles.items():
+            run = run_in_child(profile, args.logs)
+            runs[name].append(run)
+            print(f"run {k}, {name}: in-test-process observer {run['in_process']:.2f} s, observer "
+                  f"process {run['process']:.2f} s after the plant started; controller's first "
+                  f"command for sample {run['first_command_sample']}", flush=True)
+    print()
+    for name, results in runs.items():
+        in_process = [r["in_process"] for r in results]
+        process = [r["process"] for r in results]
+        print(f"{name:18s} median: in-test-process observer {statistics.median(in_process):.2f} s, "
+              f"observer process {statistics.median(process):.2f} s, max {max(in_process + process):.2f} s; "
+              f"{sum(t > 2.0 for t in in_process)} / {len(results)} in-process and "
+              f"{sum(t > 2.0 for t in process)} / {len(results)} process observers took over 2 s")
+    worst = {name: max(max(r["in_process"], r["process"]) for r in results) for name, results in runs.items()}
+    print(f"worst discovery, package profile / defaults: ×{worst['package profile'] / worst['Fast DDS defaults']:.2f}")
     return 0
 
 

@@ -25,12 +25,18 @@ import time
 from pathlib import Path
 
 CONFIG_FILES = {1: "system1_lugre.yaml", 2: "system2_stribeck.yaml"}
+DISCOVERY_PROFILE = "fastdds_discovery.xml"
+FASTDDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"   # the name Fast DDS 2.14 (Jazzy) reads
 STOP_ESCALATION = ((signal.SIGINT, 10.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0))
 
 
 def config_file(system: int) -> Path:
-    """The system's parameter file: from the source tree, or from an installed share folder."""
-    name = CONFIG_FILES[system]
+    """The system's parameter file."""
+    return package_config(CONFIG_FILES[system])
+
+
+def package_config(name: str) -> Path:
+    """A file of config/: from the source tree, or from an installed share folder."""
     source = Path(__file__).resolve().parent.parent / "config" / name
     if source.exists():
         return source
@@ -49,6 +55,8 @@ def ros_environment(domain_id: int, discovery: str) -> dict:
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST" if discovery == "localhost" else "SUBNET"
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    # nodes joining a running graph are seen in ~1 s instead of often ~3.5 s (see the file)
+    env.setdefault(FASTDDS_PROFILE_VARIABLE, str(package_config(DISCOVERY_PROFILE)))
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     env["PYTHONUNBUFFERED"] = "1"
     return env

@@ -1,12 +1,18 @@
 """Shared fixtures: an isolated ROS graph per test whose processes are always cleaned up."""
+import os
 import sys
 from pathlib import Path
 
 import pytest
 
+from svm_friction_ros.launch import DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE, package_config
+
 sys.path.insert(0, str(Path(__file__).parent))
 
 from ros_harness import RosGraph, RosProbe  # noqa: E402
+
+# the test process's own participant (the probe) announces itself as the nodes do
+os.environ.setdefault(FASTDDS_PROFILE_VARIABLE, str(package_config(DISCOVERY_PROFILE)))
 
 
 @pytest.fixture

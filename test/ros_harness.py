@@ -14,19 +14,18 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+from svm_friction_ros.launch import ros_environment
+
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
 BIN = Path(sys.executable).parent
 
 
 def isolated_ros_env(domain_id: int) -> dict:
-    """Environment for a test graph: its own domain, discovery limited to this host."""
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(domain_id)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    """Environment for a test graph: its own domain, discovery limited to this host, the
+    package's Fast DDS profile — the main command's environment, with Fast DDS forced."""
+    env = ros_environment(domain_id, "localhost")
     env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
-    env["PYTHONUNBUFFERED"] = "1"
-    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     return env
 
 

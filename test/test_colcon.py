@@ -33,6 +33,7 @@ def test_install_tree_has_the_nodes_and_the_ament_index_entry(install_prefix):
     assert (install_prefix / "share" / "ament_index" / "resource_index" / "packages" / PACKAGE).is_file()
     assert (install_prefix / "share" / PACKAGE / "package.xml").is_file()
     assert (install_prefix / "share" / PACKAGE / "config" / "system1_lugre.yaml").is_file()
+    assert (install_prefix / "share" / PACKAGE / "config" / "fastdds_discovery.xml").is_file()
 
 
 def test_ros2_run_resolution_starts_a_working_node(install_prefix, ros_graph, ros_probe):

@@ -38,3 +38,27 @@ def test_summary_warns_when_a_realtime_run_was_not_the_loop_the_paper_assumes(ca
     assert "96.2% of the samples ran under the watchdog" in late[1]
     print_summary(summary("realtime", 0.5, 0))
     assert "warning: only 50.0% of the samples had a fresh command" in capsys.readouterr().out
+
+
+PARTICIPANT = "import rclpy; rclpy.init(); rclpy.create_node('profile_check'); print('up')"
+
+
+def test_nodes_get_the_package_fastdds_profile_and_fast_dds_reads_it(tmp_path, monkeypatch):
+    """The main command's environment names config/fastdds_discovery.xml unless the user chose a
+    profile; a participant started with it parses it cleanly, and the same variable pointing at a
+    broken profile makes Fast DDS complain — so it is the file Fast DDS loads."""
+    from svm_friction_ros.launch import (DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE, package_config,
+                                         ros_environment)
+    monkeypatch.delenv(FASTDDS_PROFILE_VARIABLE, raising=False)
+    env = ros_environment(free_domain_id(), "localhost")
+    assert env[FASTDDS_PROFILE_VARIABLE] == str(package_config(DISCOVERY_PROFILE))
+    monkeypatch.setenv(FASTDDS_PROFILE_VARIABLE, "/users/own/profile.xml")
+    assert ros_environment(7, "localhost")[FASTDDS_PROFILE_VARIABLE] == "/users/own/profile.xml"
+
+    broken = tmp_path / "broken.xml"
+    broken.write_text(package_config(DISCOVERY_PROFILE).read_text().replace("<count>20", "<count>many"))
+    for profile, complaint in ((package_config(DISCOVERY_PROFILE), False), (broken, True)):
+        started = subprocess.run([sys.executable, "-c", PARTICIPANT], capture_output=True, text=True,
+                                 timeout=60, env=dict(env, **{FASTDDS_PROFILE_VARIABLE: str(profile)}))
+        assert started.returncode == 0 and "up" in started.stdout, started.stderr
+        assert ("XMLPARSER" in started.stdout + started.stderr) == complaint, (profile, started.stderr)

@@ -1,0 +1,26 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!--
+  Fast DDS participant profile for the nodes of svm_friction_ros (loaded through
+  FASTRTPS_DEFAULT_PROFILES_FILE; the package's launcher sets it unless you did).
+
+  Only the initial announcements change: 20 every 200 ms (4 s) instead of 5 every 100 ms.
+  Measured with bench/bench_discovery.py on these machines: with the default, a participant
+  that existed before a node process started saw that node's publishers 3.3-4.1 s late in
+  about half of the runs (it waited for the next 3 s periodic announcement); with this profile
+  0 of 14 runs took over 1.4 s. Everything else stays Fast DDS's and the ROS 2 middleware's
+  default, including ROS_AUTOMATIC_DISCOVERY_RANGE.
+-->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <participant profile_name="svm_friction_ros_participant" is_default_profile="true">
+    <rtps>
+      <builtin>
+        <discovery_config>
+          <initialAnnouncements>
+            <count>20</count>
+            <period><nanosec>200000000</nanosec></period>
+          </initialAnnouncements>
+        </discovery_config>
+      </builtin>
+    </rtps>
+  </participant>
+</profiles>
