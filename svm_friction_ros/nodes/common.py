@@ -151,9 +151,11 @@ def create_or_report(name: str, node_factory):
         return None
 
 
-def flush_publishers(node, timeout: float = 2.0) -> None:
+def flush_publishers(node, timeout: float = 5.0) -> None:
     """Wait (bounded) until every reliable publisher's samples are acknowledged, so a reader that
-    fell behind — the recorder on a loaded machine — still gets the end of the run."""
+    fell behind — the recorder on a loaded machine — still gets the end of the run. A reader that
+    lost samples asks for them again only at the writer's next heartbeat (Fast DDS: every 3 s),
+    hence more than 3 s (seen with 2 s: a bag without the run's last 81 states)."""
     if rclpy.ok(context=node.context):
         for publisher in node.publishers:
             publisher.wait_for_all_acked(Duration(seconds=timeout))
