@@ -155,10 +155,14 @@ def flush_publishers(node, timeout: float = 5.0) -> None:
     """Wait (bounded) until every reliable publisher's samples are acknowledged, so a reader that
     fell behind — the recorder on a loaded machine — still gets the end of the run. A reader that
     lost samples asks for them again only at the writer's next heartbeat (Fast DDS: every 3 s),
-    hence more than 3 s (seen with 2 s: a bag without the run's last 81 states)."""
+    hence more than 3 s (seen with 2 s: a bag without the run's last 81 states). One deadline for
+    all publishers: a reader killed with SIGKILL never acknowledges until its lease ends."""
     if rclpy.ok(context=node.context):
+        deadline = time.monotonic() + timeout
         for publisher in node.publishers:
-            publisher.wait_for_all_acked(Duration(seconds=timeout))
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or not publisher.wait_for_all_acked(Duration(seconds=remaining)):
+                break
 
 
 def reduce_timer_slack() -> None:

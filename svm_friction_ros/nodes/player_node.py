@@ -18,7 +18,6 @@ import time
 
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.duration import Duration
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -28,7 +27,8 @@ from svm_friction_ros.bag import BagError, BagReader, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import message_class, publisher_qos
 from svm_friction_ros.nodes.common import (MicrosecondHistogram, apply_scheduling_or_warn,
                                             check_report_file, create_or_report, declare_all,
-                                            describe, init_stoppable, time_msg, write_report)
+                                            describe, flush_publishers, init_stoppable, time_msg,
+                                            write_report)
 
 CLOCK_TOPIC = "/clock"
 LATENESS_CEILING_US = 1_000_000   # lateness histogram in 1 µs bins up to 1 s (beyond: the max)
@@ -192,10 +192,6 @@ class PlayerNode(Node):
         return {"published": self.published, "duration_s": seconds,
                 **self.lateness.summary("lateness")}
 
-    def wait_for_acknowledgements(self, timeout: float = 5.0) -> None:
-        for publisher in self._topic_publishers.values():
-            publisher.wait_for_all_acked(Duration(seconds=timeout))
-
     def close(self) -> None:
         self._bag.close()
 
@@ -226,7 +222,7 @@ def main(args=None) -> int:
     finally:
         stop.set()
         player.join()
-        node.wait_for_acknowledgements()
+        flush_publishers(node)
         if failure:
             node.get_logger().error(str(failure[0]))
         figures = node.figures(time.monotonic() - started)
