@@ -195,8 +195,11 @@ def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes
     ros_probe.spin_until(lambda: [s for s in by_stamp(topics["state"]).items()
                                   if s[0] > restarted_at + 200_000_000 and s[1].effort[0] != 0.0],
                          5.0, "non-zero torque applied again")
+    # the plant's status is the watchdog's state when it publishes (1 Hz): on a loaded machine a
+    # restarted controller's commands can still be late for some seconds (seen in CI: the
+    # watchdog tripping about once a second for more than 5 s), so this waits as long as start-up
     ros_probe.spin_until(lambda: latest_status(topics["diagnostics"], "plant_node")[0] == DiagnosticStatus.OK,
-                         5.0, "plant diagnostics back to OK")
+                         STARTUP, "plant diagnostics back to OK")
 
 
 def test_plant_killed_controller_reports_stale_state_and_stops_publishing(
