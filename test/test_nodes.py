@@ -168,6 +168,8 @@ def test_lockstep_equals_the_offline_simulation_at_every_sample(ros_graph, ros_p
 def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes(
         ros_graph, ros_probe, realtime_loop):
     nodes, topics = realtime_loop
+    # asked before the kill: right after it the plant's services can take seconds to answer
+    watchdog = ros_probe.get_parameters("plant_node", ["watchdog_timeout"])["watchdog_timeout"]
     nodes["controller"].stop(signal.SIGKILL)
 
     def held_then_zeroed():
@@ -183,7 +185,6 @@ def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes
                 return (states[i][0] - states[j][0]) * 1e-9
         return None
     held = ros_probe.spin_until(held_then_zeroed, 10.0, "zero torque after the controller died")
-    watchdog = ros_probe.get_parameters("plant_node", ["watchdog_timeout"])["watchdog_timeout"]
     assert held <= watchdog + 0.005      # within the timeout (+ a few samples of rounding)
     ros_probe.spin_until(lambda: (latest_status(topics["diagnostics"], "plant_node") or [0])[0]
                          == DiagnosticStatus.ERROR, 5.0, "watchdog error in /diagnostics")
