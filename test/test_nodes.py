@@ -6,6 +6,7 @@ import signal
 
 import numpy as np
 import pytest
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -168,8 +169,9 @@ def test_lockstep_equals_the_offline_simulation_at_every_sample(ros_graph, ros_p
 def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes(
         ros_graph, ros_probe, realtime_loop):
     nodes, topics = realtime_loop
-    # asked before the kill: right after it the plant's services can take seconds to answer
-    watchdog = ros_probe.get_parameters("plant_node", ["watchdog_timeout"])["watchdog_timeout"]
+    # from the file the plant was started with, not from its parameter service: around a
+    # subscriber's SIGKILL that service took seconds to answer (twice over 10 s in CI rehearsals)
+    watchdog = yaml.safe_load(SYSTEM1.read_text())["plant_node"]["ros__parameters"]["watchdog_timeout"]
     nodes["controller"].stop(signal.SIGKILL)
 
     def held_then_zeroed():
