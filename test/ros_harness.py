@@ -170,16 +170,8 @@ class RosProbe:
         self.node = rclpy.create_node(name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        # service calls go through a node and executor of their own: one executor with a backlog
-        # of 1 kHz messages never got to its clients' responses (measured: with two CPU-bound
-        # processes on the 2 cores, every parameter call to the loop's nodes timed out; this
-        # way they answered in 0.01-0.07 s)
-        self.service_node = rclpy.create_node(f"{name}_services", context=self.context)
-        self.service_executor = SingleThreadedExecutor(context=self.context)
-        self.service_executor.add_node(self.service_node)
 
-    def spin_until(self, condition, timeout: float, what: str = "condition", interval: float = 0.05,
-                   executor=None):
+    def spin_until(self, condition, timeout: float, what: str = "condition", interval: float = 0.05):
         """Receive until `condition()` is truthy, checking it every `interval` seconds: a check
         that scans thousands of kept 1 kHz messages after every single callback would leave the
         probe ever further behind the loop (measured: a reader queue overwritten that way)."""
@@ -190,14 +182,13 @@ class RosProbe:
                 return value
             if time.monotonic() >= deadline:
                 raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {what}")
-            self.spin_for(min(interval, max(deadline - time.monotonic(), 0.0)), executor)
+            self.spin_for(min(interval, max(deadline - time.monotonic(), 0.0)))
 
-    def spin_for(self, duration: float, executor=None) -> None:
+    def spin_for(self, duration: float) -> None:
         """Keep receiving for `duration` seconds (to show that something does *not* happen)."""
-        executor = executor or self.executor
         deadline = time.monotonic() + duration
         while (remaining := deadline - time.monotonic()) > 0:
-            executor.spin_once(timeout_sec=min(0.01, remaining))
+            self.executor.spin_once(timeout_sec=min(0.01, remaining))
 
     def collect(self, msg_type, topic: str, qos=10) -> list:
         """Subscribe and append every received message to the returned list."""
@@ -206,19 +197,17 @@ class RosProbe:
         return received
 
     def call(self, client, request, timeout: float, resend_after: float = 2.0):
-        """Call a service through a client of `service_node`, sending the request again while no response came: a request sent right
+        """Call a service, sending the request again while no response came: a request sent right
         after the service is discovered can be lost before the server's response path is matched
         (seen: get_parameters unanswered for 30 s on a fresh node). Only for idempotent requests."""
         deadline = time.monotonic() + timeout
-        self.spin_until(lambda: client.service_is_ready(), timeout, client.srv_name, interval=0.005,
-                        executor=self.service_executor)
+        self.spin_until(lambda: client.service_is_ready(), timeout, client.srv_name, interval=0.005)
         while True:
             future = client.call_async(request)
             remaining = deadline - time.monotonic()
             try:
                 self.spin_until(future.done, max(min(resend_after, remaining), 0.01),
-                                f"{client.srv_name} response", interval=0.002,
-                                executor=self.service_executor)
+                                f"{client.srv_name} response", interval=0.002)
                 return future.result()
             except TimeoutError:
                 client.remove_pending_request(future)
@@ -233,19 +222,18 @@ class RosProbe:
 
         request = SetParameters.Request()
         request.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-        client = self.service_node.create_client(SetParameters, f"/{node_name}/set_parameters")
+        client = self.node.create_client(SetParameters, f"/{node_name}/set_parameters")
         return self.call(client, request, timeout).results
 
     def get_parameters(self, node_name: str, names: list[str], timeout: float = 10.0) -> dict:
         from rcl_interfaces.srv import GetParameters
         from rclpy.parameter import parameter_value_to_python
 
-        client = self.service_node.create_client(GetParameters, f"/{node_name}/get_parameters")
+        client = self.node.create_client(GetParameters, f"/{node_name}/get_parameters")
         response = self.call(client, GetParameters.Request(names=names), timeout)
         return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
 
     def close(self) -> None:
-        for executor, node in ((self.service_executor, self.service_node), (self.executor, self.node)):
-            executor.shutdown()
-            node.destroy_node()
+        self.executor.shutdown()
+        self.node.destroy_node()
         self.context.try_shutdown()
