@@ -48,7 +48,7 @@ def one_run(log_dir: Path, timeout: float = 20.0) -> dict:
         wait_for(lambda: "ready" in observer.output(), timeout, what="observer process up")
         graph.start("controller_node", SYSTEM1)
         started = time.monotonic()
-        plant = graph.start("plant_node", SYSTEM1)
+        plant = graph.start("plant_node", SYSTEM1, params={"clock_mode": "realtime"})
         probe.spin_until(lambda: probe.node.count_publishers("/servo/state"), timeout,
                          "the in-process observer to see the plant", interval=0.005)
         in_process = time.monotonic() - started

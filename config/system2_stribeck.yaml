@@ -15,9 +15,10 @@ plant_node:
       vs_pos: 0.0688
       vs_neg: 0.0817
     sample_period: 0.001
-    clock_mode: realtime
-    watchdog_timeout: 0.02
-    lockstep_command_timeout: 1.0
+    clock_mode: paced           # the plant waits for each command (realtime: wall-clock deadlines)
+    real_time_factor: 1.0       # paced: at most real time (0: as fast as the loop answers)
+    command_timeout: 1.0        # paced: zero torque for a sample not answered within this [s]
+    watchdog_timeout: 0.02      # realtime: zero torque after this long without a command [s]
 
 controller_node:
   ros__parameters:

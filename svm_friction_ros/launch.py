@@ -1,13 +1,14 @@
 """The main command: the emulated servo loop as separate node processes, then a summary.
 
-There is no `ros2 launch` on these machines, so this is plain process management: it starts the
-plant and controller (and the recorder, when asked and installed) with
+Plain process management, so that it runs without the `ros2` command line too (with it,
+`ros2 launch svm_friction_ros servo_loop.launch.py` starts the same graph): it starts the plant
+and controller (and the recorder, when asked and installed) with
 `--ros-args --params-file config/<system>.yaml`, lets them run, stops them with SIGINT
 (escalating to SIGTERM, then SIGKILL), and prints the RMS tracking error and the loop figures
 that the nodes wrote to their report files.
 
     svm_friction_demo --system 1 --duration 20
-    python -m svm_friction_ros.launch --system 2 --clock-mode lockstep --model out/model.json
+    python -m svm_friction_ros.launch --system 2 --real-time-factor 0 --model out/model.json
 
 Discovery is limited to this host unless --discovery subnet is given.
 """
@@ -25,6 +26,7 @@ import time
 from pathlib import Path
 
 CONFIG_FILES = {1: "system1_lugre.yaml", 2: "system2_stribeck.yaml"}
+CLOCK_MODES = ("paced", "realtime")
 DISCOVERY_PROFILE = "fastdds_discovery.xml"
 FASTDDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"   # the name Fast DDS 2.14 (Jazzy) reads
 STOP_ESCALATION = ((signal.SIGINT, 10.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0))
@@ -97,7 +99,11 @@ def parse_arguments(argv=None) -> argparse.Namespace:
     parser.add_argument("--system", type=int, choices=sorted(CONFIG_FILES), default=1,
                         help="1: LuGre, Table 1; 2: set-valued Stribeck, Table 2")
     parser.add_argument("--duration", type=float, default=20.0, help="sample time to run [s]")
-    parser.add_argument("--clock-mode", choices=("realtime", "lockstep"), default="realtime")
+    parser.add_argument("--clock-mode", choices=CLOCK_MODES, default="paced",
+                        help="paced: the plant waits for every command (deterministic); realtime: "
+                             "wall-clock deadlines, for latency studies on a quiet machine")
+    parser.add_argument("--real-time-factor", type=float, default=1.0,
+                        help="paced: sample time per wall time, at most (0: as fast as possible)")
     parser.add_argument("--model", type=Path, help="SVR model file: compensate friction with it")
     parser.add_argument("--compensation-input", choices=("measured", "desired"))
     parser.add_argument("--record", action="store_true", help="also run the recorder node")
@@ -107,7 +113,7 @@ def parse_arguments(argv=None) -> argparse.Namespace:
     parser.add_argument("--realtime-priority", type=int, default=50, metavar="0-99",
                         help="SCHED_FIFO priority of plant and controller in realtime mode (0: "
                              "normal scheduling); measured to keep the 1 kHz loop fresh on a "
-                             "loaded machine")
+                             "loaded machine (paced runs at normal scheduling)")
     parser.add_argument("--param", action="append", default=[], metavar="NODE:NAME:=VALUE",
                         help="extra parameter, e.g. controller_node:kp:=8.0 (repeatable)")
     args = parser.parse_args(argv)
@@ -117,6 +123,8 @@ def parse_arguments(argv=None) -> argparse.Namespace:
         parser.error("--domain-id must be within 0..101")
     if args.duration <= 0:
         parser.error("--duration must be > 0")
+    if not 0 <= args.real_time_factor <= 1000:
+        parser.error("--real-time-factor must be within 0..1000")
     for item in args.param:
         if ":" not in item.split(":=")[0]:
             parser.error(f"--param {item!r} is not NODE:NAME:=VALUE")
@@ -125,16 +133,17 @@ def parse_arguments(argv=None) -> argparse.Namespace:
 
 def node_parameters(args, node: str, report: Path) -> list[str]:
     """The `-p name:=value` overrides on top of the system's parameter file."""
-    # lockstep runs flat out: FIFO priority there would starve the recorder (measured: a third of
-    # the samples missing from the bag), and a lockstep loop has no deadline to keep anyway
+    # a paced loop has no deadline to miss, and flat out (factor 0) a FIFO priority would starve
+    # the recorder (measured: a third of the samples missing from the bag)
     priority = args.realtime_priority if args.clock_mode == "realtime" else 0
     values = {"report_file": str(report), "realtime_priority": str(priority)}
     if node == "plant_node":
-        values.update({"clock_mode": args.clock_mode, "duration": repr(args.duration)})
+        values.update({"clock_mode": args.clock_mode, "duration": repr(args.duration),
+                       "real_time_factor": repr(args.real_time_factor)})
         if args.record:
             values["start_gate_node"] = "recorder"  # the bag then holds the run from sample 0
     else:
-        if args.clock_mode == "lockstep":
+        if args.clock_mode == "paced":
             values["use_sim_time"] = "true"
         if args.model is not None:
             values.update({"compensation": "svm", "model_path": str(args.model.resolve())})
@@ -175,8 +184,8 @@ def run(args) -> dict:
                 ros_args += node_parameters(args, name, reports[name])
             runs[name] = NodeRun(name, [executable, *ros_args], env, out)
         plant = runs["plant_node"]
-        # lockstep may run slower than real time on a loaded machine; allow a generous margin
-        deadline = time.monotonic() + args.duration * (10 if args.clock_mode == "lockstep" else 1) + 30
+        # a paced loop runs slower than real time on a loaded machine; allow a generous margin
+        deadline = time.monotonic() + args.duration * (10 if args.clock_mode == "paced" else 1) + 30
         while plant.alive() and time.monotonic() < deadline:
             for run_ in runs.values():
                 if run_ is not plant and not run_.alive():
@@ -189,7 +198,7 @@ def run(args) -> dict:
             if name in runs:
                 runs[name].stop()
     summary = {"system": args.system, "clock_mode": args.clock_mode, "duration": args.duration,
-               "out": str(out)}
+               "real_time_factor": args.real_time_factor, "out": str(out)}
     for name in runs:
         summary[name] = json.loads(reports[name].read_text()) if reports[name].exists() else {}
     return summary
@@ -220,7 +229,12 @@ def print_summary(summary: dict) -> None:
         row("longest period", plant.get("period_max_us", math.nan), "µs")
         row("watchdog samples (zero torque)", plant.get("watchdog_samples", 0))
     else:
-        row("command timeouts", plant.get("lockstep_timeouts", 0))
+        row("real-time factor (target)", "{:.3f} ({:g})".format(
+            plant.get("real_time_factor", math.nan), summary.get("real_time_factor", math.nan)))
+        row("time waiting for commands", 100 * plant.get("command_wait_fraction", math.nan), "%")
+        row("state→command round trip p50 / p99", "{:.0f} / {:.0f}".format(
+            plant.get("round_trip_p50_us", math.nan), plant.get("round_trip_p99_us", math.nan)), "µs")
+        row("command timeouts (zero torque)", plant.get("command_timeouts", 0))
     row("bad commands", plant.get("bad_commands", 0))
     row("CPU plant / controller", "{:.0f} % / {:.0f} %".format(plant.get("cpu_percent", math.nan),
                                                              controller.get("cpu_percent", math.nan)))
@@ -244,7 +258,7 @@ def loop_warnings(summary: dict) -> list[str]:
     if fresh < MIN_FRESH_FRACTION:
         warnings.append(f"only {fresh:.1%} of the samples had a fresh command: the machine ran the "
                         "loop late, and the paper's loop (a 2.2 ms velocity time constant) may "
-                        "diverge; --clock-mode lockstep is the deterministic alternative")
+                        "diverge; --clock-mode paced is the deterministic alternative")
     zeroed = plant.get("watchdog_samples", 0) / samples
     if zeroed > MAX_WATCHDOG_FRACTION:
         warnings.append(f"{zeroed:.1%} of the samples ran under the watchdog's zero torque")

@@ -28,7 +28,10 @@ RUNS = (("system1_pd", 1, False), ("system1_pd_svm", 1, True),
 def parse_arguments(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per run")
-    parser.add_argument("--clock-mode", choices=("realtime", "lockstep"), default="realtime")
+    parser.add_argument("--clock-mode", choices=launch.CLOCK_MODES, default="paced",
+                        help="paced: every command fresh (deterministic); realtime: wall clock")
+    parser.add_argument("--real-time-factor", type=float, default=1.0,
+                        help="paced: sample time per wall time, at most (0: as fast as possible)")
     parser.add_argument("--out", type=Path, default=Path("out/pipeline"))
     parser.add_argument("--domain-id", type=int, default=0, help="ROS_DOMAIN_ID (0-101)")
     parser.add_argument("--bins", type=int, default=0, help="trainer: velocity bins (0 = all pairs)")
@@ -46,7 +49,8 @@ def record_run(name: str, system: int, model: Path | None, args) -> dict:
             raise SystemExit(f"{run_dir / 'bag'}: exists; pass --overwrite to replace it")
         shutil.rmtree(run_dir / "bag")
     launch_args = ["--system", str(system), "--duration", repr(args.duration), "--record",
-                   "--clock-mode", args.clock_mode, "--out", str(run_dir),
+                   "--clock-mode", args.clock_mode, "--real-time-factor", repr(args.real_time_factor),
+                   "--out", str(run_dir),
                    "--domain-id", str(args.domain_id)]
     if model is not None:
         launch_args += ["--model", str(model)]
@@ -87,9 +91,12 @@ def main(argv=None) -> int:
     for system in ("system1", "system2"):
         ratio = rms[f"{system}_pd_svm"] / rms[f"{system}_pd"]
         print(f"{system}: RMS e (PD + SVM) / RMS e (PD) = {ratio:.4f}")
-    fresh = [s["plant_node"].get("fresh_command_fraction", math.nan) for s in summaries.values()]
     if args.clock_mode == "realtime":
+        fresh = [s["plant_node"].get("fresh_command_fraction", math.nan) for s in summaries.values()]
         print(f"fresh-command fraction per run: {', '.join(f'{f:.4f}' for f in fresh)}")
+    else:
+        factor = [s["plant_node"].get("real_time_factor", math.nan) for s in summaries.values()]
+        print(f"real-time factor per run: {', '.join(f'{f:.3f}' for f in factor)}")
     print(f"figures, table, bags and model in {args.out}")
     return 0
 

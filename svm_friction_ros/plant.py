@@ -33,7 +33,16 @@ from .friction import LuGreFriction, StribeckFriction
 
 # Relative-plus-absolute error per integrator step: |error_i| ≤ tolerance·(1 + |state_i|).
 DEFAULT_TOLERANCE = 1e-10
-_MAX_STEPS_PER_SAMPLE = 100_000
+# Integrator work per sample is bounded: the paper's loops take at most 21 accepted-or-rejected
+# steps in a sample (mean 1.3 on system 1, 0.9 on system 2, 20 s each); 100 times that means the
+# dynamics have left anything a servo does, and the sample is refused instead of taking seconds.
+MAX_STEPS_PER_SAMPLE = 2_000
+# A drive trips on over-speed. 50 rad/s is forty times the paper's fastest motion (|ẋ| ≤ 1.2).
+DEFAULT_VELOCITY_LIMIT = 50.0
+
+
+class PlantTripped(RuntimeError):
+    """The emulated servo stopped: over-speed, or dynamics too stiff to integrate in a sample."""
 
 
 def _is_real(value) -> bool:
@@ -52,6 +61,8 @@ class HardwareOptions:
       reported position over one sample (0 at the first sample), instead of the true velocity.
     - ``position_noise`` / ``velocity_noise``: standard deviations of Gaussian noise added to the
       reported position (before any differencing) and velocity; ``seed`` makes them reproducible.
+    - ``velocity_limit``: the drive trips (``step`` raises PlantTripped) when |ẋ| exceeds it at a
+      sample, so a loop that runs away stops at once instead of integrating ever stiffer dynamics.
     """
 
     torque_limit: float = math.inf
@@ -60,11 +71,13 @@ class HardwareOptions:
     position_noise: float = 0.0
     velocity_noise: float = 0.0
     seed: int = 0
+    velocity_limit: float = DEFAULT_VELOCITY_LIMIT
 
     def __post_init__(self):
-        if not (_is_real(self.torque_limit) and self.torque_limit > 0.0):
-            raise ValueError(f"torque_limit must be > 0 (inf = no saturation), "
-                             f"got {self.torque_limit!r}")
+        for name in ("torque_limit", "velocity_limit"):
+            value = getattr(self, name)
+            if not (_is_real(value) and value > 0.0):
+                raise ValueError(f"{name} must be > 0 (inf = none), got {value!r}")
         for name in ("encoder_resolution", "position_noise", "velocity_noise"):
             value = getattr(self, name)
             if not (_is_real(value) and math.isfinite(value) and value >= 0.0):
@@ -135,7 +148,7 @@ class _AdaptiveIntegrator:
         a1 = (torque - f) * inverse_mass
         h = min(self.step_size, duration)
         elapsed = 0.0
-        for _ in range(_MAX_STEPS_PER_SAMPLE):
+        for _ in range(MAX_STEPS_PER_SAMPLE):
             remaining = duration - elapsed
             last = h >= remaining
             step = remaining if last else h
@@ -161,8 +174,8 @@ class _AdaptiveIntegrator:
                 return None, x, v, z
             elapsed += step
             h = step * growth
-        raise RuntimeError(f"plant integrator did not reach the sample end in {_MAX_STEPS_PER_SAMPLE} "
-                           "steps; the friction parameters make the dynamics too stiff")
+        raise PlantTripped(f"the integrator did not reach the sample end in {MAX_STEPS_PER_SAMPLE} "
+                           "steps: the dynamics are too stiff")
 
     def _locate_zero_velocity(self, friction_rates, torque, x, v, z, a1, r1, step, v_end):
         """The fraction θ of an accepted step where the step's own velocity v(θ·step) is 0, and
@@ -285,14 +298,21 @@ class ServoPlant:
         return self._dynamics.force
 
     def step(self, torque: float) -> float:
-        """Hold ``torque`` (saturated to ±torque_limit) over one sample; returns the applied torque."""
+        """Hold ``torque`` (saturated to ±torque_limit) over one sample; returns the applied torque.
+        Raises PlantTripped (position and velocity stay at the sample start) when the integration cannot
+        finish the sample or |ẋ| ends above ``hardware.velocity_limit``."""
         torque = float(torque)
         if not math.isfinite(torque):
             raise ValueError(f"torque must be finite, got {torque}")
         limit = self.hardware.torque_limit
         applied = min(max(torque, -limit), limit)
-        self._position, self._velocity = self._dynamics.advance(
-            applied, self._position, self._velocity, self.sample_period)
+        position, velocity = self._dynamics.advance(applied, self._position, self._velocity,
+                                                    self.sample_period)
+        if not abs(velocity) <= self.hardware.velocity_limit:
+            raise PlantTripped(f"over-speed: |ẋ| = {abs(velocity):.4g} rad/s at the end of sample "
+                               f"{self.sample_index}, above velocity_limit "
+                               f"{self.hardware.velocity_limit:g} rad/s")
+        self._position, self._velocity = position, velocity
         self.sample_index += 1
         self.applied_torque = applied
         self._measurement = self._sense()

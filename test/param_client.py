@@ -24,12 +24,12 @@ class ParameterClient:
     def __init__(self, probe, node_name: str, timeout: float = 30.0):
         self.probe, self.node_name = probe, node_name
         self.slowest = 0.0   # seconds, the longest call so far
-        node = probe.node
+        node = probe.service_node
         self._set = node.create_client(SetParameters, f"/{node_name}/set_parameters")
         self._get = node.create_client(GetParameters, f"/{node_name}/get_parameters")
         self._list = node.create_client(ListParameters, f"/{node_name}/list_parameters")
-        for client in (self._set, self._get, self._list):
-            probe.spin_until(client.service_is_ready, timeout, f"{client.srv_name} ready")
+        for client in (self._set, self._get, self._list):   # discovered once, here
+            probe.wait_for_service(client, timeout)
 
     def _call(self, client, request, timeout: float):
         started = time.monotonic()

@@ -156,8 +156,15 @@ def graph_with_probe(log_dir: Path, probe_name: str, domain_id: int | None = Non
         graph.close()
 
 
+# the one timeout of every spin of the probe's executors [s]: short, so conditions are checked often
+SPIN_STEP = 0.01
+
+
 class RosProbe:
-    """An in-test rclpy node on the graph's domain, for subscribing and calling parameter services."""
+    """An in-test rclpy node on the graph's domain, for subscribing, plus a second node with its
+    own executor for service calls: an executor seconds behind three 1 kHz subscriptions never
+    got to its clients' responses (measured with two CPU-bound processes on the 2 cores: every
+    parameter call timed out), while a separate one answered in 0.01-0.07 s."""
 
     def __init__(self, graph: RosGraph, name: str = "test_probe"):
         import rclpy
@@ -170,6 +177,9 @@ class RosProbe:
         self.node = rclpy.create_node(name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self.service_node = rclpy.create_node(f"{name}_services", context=self.context)
+        self.service_executor = SingleThreadedExecutor(context=self.context)
+        self.service_executor.add_node(self.service_node)
 
     def spin_until(self, condition, timeout: float, what: str = "condition", interval: float = 0.05):
         """Receive until `condition()` is truthy, checking it every `interval` seconds: a check
@@ -187,8 +197,8 @@ class RosProbe:
     def spin_for(self, duration: float) -> None:
         """Keep receiving for `duration` seconds (to show that something does *not* happen)."""
         deadline = time.monotonic() + duration
-        while (remaining := deadline - time.monotonic()) > 0:
-            self.executor.spin_once(timeout_sec=min(0.01, remaining))
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=SPIN_STEP)
 
     def collect(self, msg_type, topic: str, qos=10) -> list:
         """Subscribe and append every received message to the returned list."""
@@ -197,23 +207,30 @@ class RosProbe:
         return received
 
     def call(self, client, request, timeout: float, resend_after: float = 2.0):
-        """Call a service, sending the request again while no response came: a request sent right
-        after the service is discovered can be lost before the server's response path is matched
-        (seen: get_parameters unanswered for 30 s on a fresh node). Only for idempotent requests."""
+        """Call a service of `service_node` and return the first response. While none has come,
+        the request is sent again every `resend_after` seconds (a request sent right after the
+        service is discovered can be lost before the server's response path is matched), and
+        every request stays pending: a late answer still counts. Only for idempotent requests."""
         deadline = time.monotonic() + timeout
-        self.spin_until(lambda: client.service_is_ready(), timeout, client.srv_name, interval=0.005)
-        while True:
-            future = client.call_async(request)
-            remaining = deadline - time.monotonic()
-            try:
-                self.spin_until(future.done, max(min(resend_after, remaining), 0.01),
-                                f"{client.srv_name} response", interval=0.002)
-                return future.result()
-            except TimeoutError:
-                client.remove_pending_request(future)
-                if time.monotonic() >= deadline:
-                    raise TimeoutError(f"timed out after {timeout:.1f} s waiting for "
-                                       f"{client.srv_name} response") from None
+        self.wait_for_service(client, timeout)
+        futures = []
+        while time.monotonic() < deadline:
+            futures.append(client.call_async(request))
+            answered = lambda: next((f for f in futures if f.done()), None)  # noqa: E731
+            done = self._spin_services_until(answered, min(deadline, time.monotonic() + resend_after))
+            if done:
+                return done.result()
+        raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {client.srv_name} response "
+                           f"({len(futures)} requests sent)")
+
+    def wait_for_service(self, client, timeout: float) -> None:
+        if not self._spin_services_until(client.service_is_ready, time.monotonic() + timeout):
+            raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {client.srv_name}")
+
+    def _spin_services_until(self, condition, until: float):
+        while not (value := condition()) and time.monotonic() < until:
+            self.service_executor.spin_once(timeout_sec=SPIN_STEP)
+        return value or condition()
 
     def set_parameters(self, node_name: str, values: dict, timeout: float = 10.0):
         """Set parameters through the node's standard `set_parameters` service; returns the results."""
@@ -222,18 +239,20 @@ class RosProbe:
 
         request = SetParameters.Request()
         request.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-        client = self.node.create_client(SetParameters, f"/{node_name}/set_parameters")
+        client = self.service_node.create_client(SetParameters, f"/{node_name}/set_parameters")
         return self.call(client, request, timeout).results
 
     def get_parameters(self, node_name: str, names: list[str], timeout: float = 10.0) -> dict:
         from rcl_interfaces.srv import GetParameters
         from rclpy.parameter import parameter_value_to_python
 
-        client = self.node.create_client(GetParameters, f"/{node_name}/get_parameters")
+        client = self.service_node.create_client(GetParameters, f"/{node_name}/get_parameters")
         response = self.call(client, GetParameters.Request(names=names), timeout)
         return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
 
     def close(self) -> None:
         self.executor.shutdown()
+        self.service_executor.shutdown()
         self.node.destroy_node()
+        self.service_node.destroy_node()
         self.context.try_shutdown()

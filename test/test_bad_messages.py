@@ -196,7 +196,8 @@ def test_bad_commands_are_applied_as_zero_torque_counted_and_logged_throttled(tm
         states = probe.collect(JointState, "/servo/state", RELIABLE)
         diagnostics = probe.collect(DiagnosticArray, "/diagnostics")
         # the watchdog far out: any zero torque seen below comes from the bad commands themselves
-        plant = graph.start("plant_node", SYSTEM1, params={"watchdog_timeout": 5.0})
+        plant = graph.start("plant_node", SYSTEM1, params={"clock_mode": "realtime",
+                                                            "watchdog_timeout": 5.0})
         publisher = probe.node.create_publisher(JointState, "/servo/command", RELIABLE)
         probe.spin_until(lambda: publisher.get_subscription_count() > 0 and states, STARTUP, "plant up")
 

@@ -7,24 +7,15 @@ import sys
 import pytest
 from sensor_msgs.msg import JointState
 
-from ros_harness import BIN, REPO
+from ros2_cli import PACKAGE, colcon_install  # noqa: F401 (the session's colcon build, a fixture)
 
-PACKAGE = "svm_friction_ros"
 NODES = ("plant_node", "controller_node")
 
 
 @pytest.fixture(scope="module")
-def install_prefix(tmp_path_factory):
-    """`colcon build` of the repository into a temporary build and install base."""
-    workspace = tmp_path_factory.mktemp("colcon")
-    env = dict(os.environ, AMENT_PREFIX_PATH=sys.prefix)
-    result = subprocess.run(
-        [str(BIN / "colcon"), "--log-base", str(workspace / "log"), "build", "--base-paths", str(REPO),
-         "--packages-select", PACKAGE, "--build-base", str(workspace / "build"),
-         "--install-base", str(workspace / "install")],
-        cwd=workspace, env=env, capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stdout + result.stderr
-    return workspace / "install" / PACKAGE
+def install_prefix(colcon_install):
+    """The package's prefix in the session's `colcon build` (test/ros2_cli.py)."""
+    return colcon_install.prefix
 
 
 def test_install_tree_has_the_nodes_and_the_ament_index_entry(install_prefix):
@@ -34,6 +25,7 @@ def test_install_tree_has_the_nodes_and_the_ament_index_entry(install_prefix):
     assert (install_prefix / "share" / PACKAGE / "package.xml").is_file()
     assert (install_prefix / "share" / PACKAGE / "config" / "system1_lugre.yaml").is_file()
     assert (install_prefix / "share" / PACKAGE / "config" / "fastdds_discovery.xml").is_file()
+    assert (install_prefix / "share" / PACKAGE / "launch" / "servo_loop.launch.py").is_file()
 
 
 def test_ros2_run_resolution_starts_a_working_node(install_prefix, ros_graph, ros_probe):
@@ -51,6 +43,7 @@ def test_ros2_run_resolution_starts_a_working_node(install_prefix, ros_graph, ro
     executable = os.path.join(where[0], "lib", PACKAGE, "plant_node")
 
     states = ros_probe.collect(JointState, "/servo/state")
-    ros_graph.start(executable, install_prefix / "share" / PACKAGE / "config" / "system2_stribeck.yaml")
+    ros_graph.start(executable, install_prefix / "share" / PACKAGE / "config" / "system2_stribeck.yaml",
+                    params={"clock_mode": "realtime"})   # publishes without a controller
     ros_probe.spin_until(lambda: len(states) > 20, 30.0, "states from the installed plant_node")
     assert ros_probe.get_parameters("plant_node", ["system"]) == {"system": "stribeck"}

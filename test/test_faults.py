@@ -247,7 +247,7 @@ def test_a_runaway_loop_stops_the_plant_with_one_error_and_the_controller_notice
     diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
     controller = ros_graph.start("controller_node", SYSTEM1, params={
         "use_sim_time": True, "nominal_mass": 0.0, "kd": 5.0})
-    plant = ros_graph.start("plant_node", SYSTEM1, params={"clock_mode": "lockstep"})
+    plant = ros_graph.start("plant_node", SYSTEM1)
     wait_for(lambda: not plant.alive(), STARTUP, what="the plant to stop")
     assert plant.proc.returncode == 1
     output = plant.output()

@@ -65,11 +65,12 @@ CHOICE_CONTROLLER = {"compensation": ("none", "svm"), "compensation_input": ("me
 READ_ONLY_CONTROLLER = {"executor": TEXT, "qos.reliability": TEXT,
                         "cpu": st.integers(-1, 1023), "report_file": TEXT}
 
-# plant_node: two live, ranged parameters; all others read-only
-RANGED_PLANT = {"watchdog_timeout": (0.002, 10.0), "lockstep_command_timeout": (0.001, 60.0)}
+# plant_node: three live, ranged parameters; all others read-only
+RANGED_PLANT = {"watchdog_timeout": (0.002, 10.0), "command_timeout": (0.001, 60.0),
+                "real_time_factor": (0.0, 1000.0)}
 READ_ONLY_PLANT = {"system": st.sampled_from(["lugre", "stribeck", "lugre_nominal"]),
                    "mass": st.floats(1e-6, 1e3), "friction.sigma0": st.floats(1.0, 1e3),
-                   "clock_mode": st.sampled_from(["realtime", "lockstep"]),
+                   "clock_mode": st.sampled_from(["realtime", "paced"]),
                    "sample_period": st.floats(1e-4, 0.1), "duration": st.floats(0.0, 1e6),
                    "realtime_loop": st.sampled_from(["deadline_thread", "ros_timer"]),
                    "executor": st.sampled_from(["events", "single_threaded"]),

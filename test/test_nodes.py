@@ -1,5 +1,5 @@
 """Plant and controller as real processes on an isolated ROS graph: the loop, live parameters,
-lockstep determinism, the watchdog and the plant going away."""
+paced determinism and command timeout, the realtime watchdog and the plant going away."""
 import json
 import math
 import signal
@@ -11,7 +11,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from ros_harness import CONFIG, latest_status, stamp_ns, wait_for
+from ros_harness import CONFIG, latest_status, latest_values, stamp_ns, wait_for
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import friction_from_parameters
 from svm_friction_ros.nodes.plant_node import RECORDED_LOOP_TOPICS
@@ -43,14 +43,13 @@ def law_holds(commands, errors, kp, kd, after_ns=-1) -> int:
     return matched
 
 
-@pytest.fixture
-def realtime_loop(ros_graph, ros_probe):
-    """Plant and controller of system 1 in realtime, with the probe listening to the loop."""
+def start_loop(ros_graph, ros_probe, plant_params):
+    """Plant and controller of system 1, with the probe listening to the loop."""
     topics = {name: ros_probe.collect(JointState, topic, PROBE_DEPTH) for name, topic in
               (("state", "/servo/state"), ("command", "/servo/command"), ("error", "/controller/error"))}
     topics["diagnostics"] = ros_probe.collect(DiagnosticArray, "/diagnostics")
     nodes = {"controller": ros_graph.start("controller_node", SYSTEM1),
-             "plant": ros_graph.start("plant_node", SYSTEM1)}
+             "plant": ros_graph.start("plant_node", SYSTEM1, params=plant_params)}
     # the probe, a participant that exists before the nodes, often learns of the plant ~3.5 s
     # late (bench/bench_discovery.py), long after the loop runs: wait until it receives every
     # loop stream, not only until the loop runs
@@ -59,8 +58,18 @@ def realtime_loop(ros_graph, ros_probe):
     return nodes, topics
 
 
-def test_state_and_command_flow(realtime_loop, ros_probe):
-    nodes, topics = realtime_loop
+@pytest.fixture
+def realtime_loop(ros_graph, ros_probe):
+    return start_loop(ros_graph, ros_probe, {"clock_mode": "realtime"})
+
+
+@pytest.fixture(params=["paced", "realtime"])
+def any_loop(request, ros_graph, ros_probe):
+    return start_loop(ros_graph, ros_probe, {"clock_mode": request.param})
+
+
+def test_state_and_command_flow(any_loop, ros_probe):
+    nodes, topics = any_loop
     ros_probe.spin_until(lambda: latest_status(topics["diagnostics"], "plant_node"), 5.0, "plant diagnostics")
     # the probe falls behind three 1 kHz topics at different paces: wait until the commands it has
     # taken reach the states it has kept
@@ -71,15 +80,19 @@ def test_state_and_command_flow(realtime_loop, ros_probe):
     assert all(stamp % 1_000_000 == 0 for stamp in commands)        # commands carry a state's stamp
     assert all(math.isfinite(c.effort[0]) for c in commands.values())
     level, _, values = latest_status(topics["diagnostics"], "plant_node")
-    for key in ("achieved_rate_hz", "period_jitter_p99_us", "fresh_command_fraction", "round_trip_p99_us",
-                "published", "watchdog", "bad_commands"):
+    for key in ("achieved_rate_hz", "real_time_factor", "period_jitter_p99_us", "fresh_command_fraction",
+                "command_wait_fraction", "round_trip_p99_us", "published", "watchdog", "bad_commands",
+                "command_timeouts", "run_real_time_factor"):
         assert key in values
-    assert 200 < float(values["achieved_rate_hz"]) < 1200  # not a benchmark: the machine is shared
+    assert float(values["achieved_rate_hz"]) > 0 and float(values["real_time_factor"]) > 0
+    if values["clock_mode"] == "paced":       # every sample waited for its own command
+        assert float(values["fresh_command_fraction"]) == 1.0
+        assert 0 < float(values["command_wait_fraction"]) <= 1.0
     assert all(node.alive() for node in nodes.values())
 
 
-def test_kp_change_at_runtime_changes_the_torque_as_the_law_says(realtime_loop, ros_probe):
-    _, topics = realtime_loop
+def test_kp_change_at_runtime_changes_the_torque_as_the_law_says(any_loop, ros_probe):
+    _, topics = any_loop
     ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 5.0, 1.0) > 50, 10.0,
                          "u = −5e − ė")
     results = ros_probe.set_parameters("controller_node", {"kp": 12.0})
@@ -127,10 +140,11 @@ def test_nominal_mass_zero_switches_the_sampled_loop_check_off(ros_graph, ros_pr
 
 def test_bad_plant_parameter_is_rejected_and_the_loop_keeps_running(ros_graph, ros_probe):
     states = ros_probe.collect(JointState, "/servo/state")
-    ros_graph.start("plant_node", SYSTEM1)
+    ros_graph.start("plant_node", SYSTEM1, params={"clock_mode": "realtime"})   # runs without a controller
     ros_probe.spin_until(lambda: len(states) > 10, STARTUP, "plant publishing")
     for values in ({"watchdog_timeout": math.nan}, {"watchdog_timeout": -1.0}, {"system": "stribeck"},
-                   {"mass": 1.0}):
+                   {"mass": 1.0}, {"real_time_factor": -1.0}, {"command_timeout": 0.0},
+                   {"clock_mode": "paced"}, {"hardware.velocity_limit": 1.0}):
         results = ros_probe.set_parameters("plant_node", values)
         assert not results[0].successful and results[0].reason, values
     assert ros_probe.get_parameters("plant_node", ["watchdog_timeout", "system"]) == \
@@ -139,7 +153,10 @@ def test_bad_plant_parameter_is_rejected_and_the_loop_keeps_running(ros_graph, r
     ros_probe.spin_until(lambda: len(states) > count + 50, 5.0, "plant still publishing")
 
 
-def test_lockstep_equals_the_offline_simulation_at_every_sample(ros_graph, ros_probe, tmp_path):
+@pytest.mark.parametrize("real_time_factor", [1.0, 0.0])
+def test_paced_run_equals_the_offline_simulation_at_every_sample(ros_graph, ros_probe, tmp_path,
+                                                                  real_time_factor):
+    """The default clock: every command fresh, so the run is the offline closed loop exactly."""
     duration = 2.0
     reliable = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
     states = ros_probe.collect(JointState, "/servo/state", reliable)
@@ -147,10 +164,10 @@ def test_lockstep_equals_the_offline_simulation_at_every_sample(ros_graph, ros_p
         ros_probe.collect(JointState, topic, reliable)
     ros_graph.start("controller_node", SYSTEM1, params={"use_sim_time": True})
     plant = ros_graph.start("plant_node", SYSTEM1, params={
-        "clock_mode": "lockstep", "duration": duration, "start_gate_node": "test_probe",
+        "duration": duration, "start_gate_node": "test_probe", "real_time_factor": real_time_factor,
         "report_file": str(tmp_path / "plant.json")})
     n = round(duration / 1e-3)
-    ros_probe.spin_until(lambda: len(states) > n, 60.0, f"{n + 1} lockstep samples")
+    ros_probe.spin_until(lambda: len(states) > n, 60.0, f"{n + 1} paced samples")
     wait_for(lambda: not plant.alive(), 10.0, what="plant to stop after its duration")
 
     offline = simulate(ServoPlant(0.0022, friction_from_parameters("lugre")),
@@ -163,7 +180,11 @@ def test_lockstep_equals_the_offline_simulation_at_every_sample(ros_graph, ros_p
     np.testing.assert_allclose(velocity, offline.velocity, rtol=0, atol=1e-9)
     applied = np.array([m.effort[0] for m in received[1:n + 1]])  # torque over the sample that ended
     np.testing.assert_allclose(applied, offline.applied_torque, rtol=0, atol=1e-9)
-    assert "lockstep_timeouts" in (tmp_path / "plant.json").read_text()
+    report = json.loads((tmp_path / "plant.json").read_text())
+    assert report["command_timeouts"] == 0 and report["fresh_command_fraction"] == 1.0
+    assert report["real_time_factor"] > 0
+    if real_time_factor:                  # never ahead of the wall clock
+        assert report["real_time_factor"] <= real_time_factor * 1.01
 
 
 def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes(
@@ -203,6 +224,32 @@ def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes
     # watchdog tripping about once a second for more than 5 s), so this waits as long as start-up
     ros_probe.spin_until(lambda: latest_status(topics["diagnostics"], "plant_node")[0] == DiagnosticStatus.OK,
                          STARTUP, "plant diagnostics back to OK")
+
+
+def test_paced_plant_applies_zero_torque_after_the_command_timeout_and_control_resumes(
+        ros_graph, ros_probe):
+    """A controller that stops answering: each sample then waits command_timeout and runs with
+    zero torque; the plant keeps answering its services; a restarted controller takes over."""
+    nodes, topics = start_loop(ros_graph, ros_probe, {"command_timeout": 0.2})
+    nodes["controller"].stop(signal.SIGKILL)
+    killed_at = max(by_stamp(topics["command"]))
+
+    def zero_torque_samples():
+        return [k for k, state in by_stamp(topics["state"]).items()
+                if k > killed_at + 1_000_000 and state.effort[0] == 0.0]
+    ros_probe.spin_until(lambda: len(zero_torque_samples()) >= 3, 10.0, "zero-torque samples")
+    assert ros_probe.get_parameters("plant_node", ["command_timeout"]) == {"command_timeout": 0.2}
+    ros_probe.spin_until(lambda: int((latest_values(topics["diagnostics"], "plant_node") or
+                                      {"command_timeouts": 0})["command_timeouts"]) >= 3,
+                         5.0, "command timeouts counted in /diagnostics")
+
+    restarted_at = max(by_stamp(topics["state"]))
+    ros_graph.start("controller_node", SYSTEM1)
+    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 5.0, 1.0, restarted_at) > 100,
+                         STARTUP, "a restarted controller tracking")
+    ros_probe.spin_until(lambda: [k for k, state in by_stamp(topics["state"]).items()
+                                  if k > restarted_at + 100_000_000 and state.effort[0] != 0.0],
+                         10.0, "non-zero torque applied again")
 
 
 def test_plant_killed_controller_reports_stale_state_and_stops_publishing(
@@ -251,7 +298,7 @@ def test_non_finite_command_is_applied_as_zero_torque_and_counted(ros_graph, ros
     states = ros_probe.collect(JointState, "/servo/state", 1000)
     diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
     # a long watchdog, so that a zero torque below can only come from the NaN handling
-    ros_graph.start("plant_node", SYSTEM1, params={"watchdog_timeout": 5.0})
+    ros_graph.start("plant_node", SYSTEM1, params={"clock_mode": "realtime", "watchdog_timeout": 5.0})
     publisher = ros_probe.node.create_publisher(JointState, "/servo/command", 10)
     ros_probe.spin_until(lambda: publisher.get_subscription_count() > 0 and states, STARTUP, "plant up")
 

@@ -10,7 +10,7 @@ def test_main_command_runs_the_loop_and_prints_the_summary(tmp_path):
     out = tmp_path / "demo"
     result = subprocess.run(
         [sys.executable, "-m", "svm_friction_ros.launch", "--system", "2", "--duration", "2",
-         "--clock-mode", "lockstep", "--domain-id", str(free_domain_id()), "--out", str(out)],
+         "--real-time-factor", "0", "--domain-id", str(free_domain_id()), "--out", str(out)],
         capture_output=True, text=True, timeout=180)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "RMS position error" in result.stdout and "samples integrated" in result.stdout
@@ -18,7 +18,7 @@ def test_main_command_runs_the_loop_and_prints_the_summary(tmp_path):
     assert summary["plant_node"]["samples_integrated"] == 2000
     assert summary["controller_node"]["commands_published"] >= 2000
     assert 0.0 < summary["controller_node"]["rms_position_error"] < 0.5
-    assert summary["plant_node"]["lockstep_timeouts"] == 0
+    assert summary["plant_node"]["command_timeouts"] == 0
 
 
 def test_summary_warns_when_a_realtime_run_was_not_the_loop_the_paper_assumes(capsys):
@@ -31,10 +31,10 @@ def test_summary_warns_when_a_realtime_run_was_not_the_loop_the_paper_assumes(ca
                 "controller_node": {"rms_position_error": 0.05}}
 
     assert loop_warnings(summary("realtime", 0.972, 20)) == []        # a make demo run
-    assert loop_warnings(summary("lockstep", 0.0, 3000)) == []        # no wall clock to miss
+    assert loop_warnings(summary("paced", 0.0, 3000)) == []        # no wall clock to miss
     late = loop_warnings(summary("realtime", 0.007468, 2885))         # the diverged run, measured
     assert len(late) == 2
-    assert "0.7% of the samples had a fresh command" in late[0] and "lockstep" in late[0]
+    assert "0.7% of the samples had a fresh command" in late[0] and "paced" in late[0]
     assert "96.2% of the samples ran under the watchdog" in late[1]
     print_summary(summary("realtime", 0.5, 0))
     assert "warning: only 50.0% of the samples had a fresh command" in capsys.readouterr().out

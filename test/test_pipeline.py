@@ -20,7 +20,7 @@ def test_short_pipeline_records_trains_compensates_and_reports(tmp_path):
     domain = free_domain_id()
     done = subprocess.run(
         [str(Path(sys.executable).parent / "svm_friction_pipeline"), "--duration", "4",
-         "--clock-mode", "lockstep", "--out", str(tmp_path), "--domain-id", str(domain)],
+         "--real-time-factor", "0", "--out", str(tmp_path), "--domain-id", str(domain)],
         env=isolated_ros_env(domain), capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     typestore = get_typestore(Stores.ROS2_JAZZY)

@@ -7,7 +7,7 @@ import pytest
 
 import plant_reference as ref
 from svm_friction_ros.friction import LuGreFriction, StribeckFriction, friction_from_parameters
-from svm_friction_ros.plant import HardwareOptions, ServoPlant
+from svm_friction_ros.plant import MAX_STEPS_PER_SAMPLE, HardwareOptions, PlantTripped, ServoPlant
 
 T = 1e-3
 FS_POS, FS_NEG = 0.5735, 0.5123  # Table 2 stiction levels
@@ -222,7 +222,8 @@ def test_measurement_noise_is_seeded_reproducible_and_leaves_the_true_state_alon
 @pytest.mark.parametrize("options", [dict(torque_limit=0.0), dict(torque_limit=math.nan),
                                      dict(encoder_resolution=-1e-3), dict(position_noise=math.inf),
                                      dict(velocity_noise=-1.0), dict(seed=-1), dict(seed=1.5),
-                                     dict(velocity_from_encoder="yes"), dict(torque_limit=True)])
+                                     dict(velocity_from_encoder="yes"), dict(torque_limit=True),
+                                     dict(velocity_limit=0.0), dict(velocity_limit=math.nan)])
 def test_hardware_options_are_validated(options):
     with pytest.raises(ValueError, match=next(iter(options))):
         HardwareOptions(**options)
@@ -234,3 +235,37 @@ def test_plant_arguments_are_validated(arguments):
     kwargs = dict(mass=ref.TABLE1_MASS, friction=LuGreFriction.table1()) | arguments
     with pytest.raises(ValueError, match=next(iter(arguments))):
         ServoPlant(**kwargs)
+
+
+def test_over_speed_trips_the_drive_at_the_first_sample_above_the_limit():
+    """A constant 1 N·m accelerates the Table 1 plant by ~450 rad/s²: the sample that ends above
+    velocity_limit is refused, and the plant keeps the last state within the limit."""
+    limit = 2.0
+    plant = ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1(), hardware=HardwareOptions(velocity_limit=limit))
+    free = ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1(), hardware=HardwareOptions(velocity_limit=math.inf))
+    with pytest.raises(PlantTripped, match="over-speed"):
+        for _ in range(10_000):
+            plant.step(1.0)
+            free.step(1.0)
+    assert abs(plant.velocity) <= limit
+    assert (plant.sample_index, plant.velocity) == (free.sample_index, free.velocity)
+    free.step(1.0)                                   # the refused sample, without a limit
+    assert abs(free.velocity) > limit
+
+
+def test_integrator_work_per_sample_is_bounded(monkeypatch):
+    """Dynamics too stiff for the step budget trip the drive instead of taking seconds."""
+    import svm_friction_ros.plant as plant_module
+    calls = []
+    original = plant_module._dormand_prince_step
+
+    def counting(*args):
+        calls.append(1)
+        return original(*args)
+    monkeypatch.setattr(plant_module, "_dormand_prince_step", counting)
+    stiff = LuGreFriction.table1()
+    plant = ServoPlant(ref.TABLE1_MASS, stiff, tolerance=1e-300)   # no step is ever accurate enough
+    with pytest.raises(PlantTripped, match=f"{MAX_STEPS_PER_SAMPLE} steps"):
+        plant.step(0.1)
+    assert len(calls) == MAX_STEPS_PER_SAMPLE
+    assert plant.sample_index == 0

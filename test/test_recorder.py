@@ -334,7 +334,8 @@ def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, tmp_path):
     bag, report = tmp_path / "plant", tmp_path / "plant.json"
     recorder = start_recorder(ros_graph, bag, include_regex="/servo/.*")
     plant = ros_graph.start("plant_node", CONFIG / "system1_lugre.yaml",
-                            params={"duration": 5.0, "report_file": str(report)})
+                            params={"clock_mode": "realtime", "duration": 5.0,
+                                    "report_file": str(report)})
     published = wait_for(lambda: end_of_run_report(report), 120.0, what="plant's report")["published"]
     wait_for(lambda: not plant.alive(), 30.0, what="plant to hand over its last samples and exit")
     time.sleep(0.3)
@@ -352,16 +353,16 @@ def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, tmp_path):
 
 @pytest.mark.skipif(not (BIN / "plant_node").exists() or not (BIN / "controller_node").exists(),
                     reason="plant_node / controller_node not installed yet")
-def test_lockstep_plant_every_published_state_is_in_the_bag(ros_graph, tmp_path):
-    """The lockstep plant waits for its controller, so the recorder can be subscribed before the
+def test_paced_plant_every_published_state_is_in_the_bag(ros_graph, tmp_path):
+    """The paced plant waits for its controller, so the recorder can be subscribed before the
     first sample: then the bag holds exactly the plant's published count."""
     from svm_friction_ros.bag import BagReader, read_joint_states
 
-    bag, report = tmp_path / "lockstep", tmp_path / "plant.json"
+    bag, report = tmp_path / "paced", tmp_path / "plant.json"
     system = CONFIG / "system1_lugre.yaml"
     recorder = start_recorder(ros_graph, bag, include_regex="/servo/.*")
     plant = ros_graph.start("plant_node", system, params={
-        "clock_mode": "lockstep", "duration": 2.0, "report_file": str(report)})
+        "real_time_factor": 0.0, "duration": 2.0, "report_file": str(report)})
     wait_recording(recorder, "/servo/state", "/servo/friction")
     ros_graph.start("controller_node", system, params={"use_sim_time": True})
     published = wait_for(lambda: end_of_run_report(report), 120.0, what="plant's report")["published"]
@@ -370,7 +371,7 @@ def test_lockstep_plant_every_published_state_is_in_the_bag(ros_graph, tmp_path)
     assert stop(recorder) == 0
     with BagReader(bag) as reader:
         series = {topic: read_joint_states(reader, topic) for topic in ("/servo/state", "/servo/friction")}
-    print(f"lockstep plant published {published}, bag holds {len(series['/servo/state'])}")
+    print(f"paced plant published {published}, bag holds {len(series['/servo/state'])}")
     for states in series.values():
         assert list((states.stamp * 1000).round().astype(int)) == list(range(published))
 

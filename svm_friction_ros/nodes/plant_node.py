@@ -1,15 +1,20 @@
-"""The emulated servo hardware: a ServoPlant sampled at 1 kHz, talking over ROS 2.
+"""The emulated servo hardware: a ServoPlant sampled every T, talking over ROS 2.
+
+paced (default) — the plant is the time master: sample k+1 is integrated once the command
+answering sample k has arrived (after `command_timeout` without one: zero torque), never ahead
+of the wall clock × `real_time_factor` (0: as fast as the loop answers); /clock carries the
+sample time. Deterministic, so a run equals `simulation.simulate` of the same configuration.
 
 realtime — a wall-clock sample clock, like a real amplifier: at each deadline the plant
 integrates the interval that just ended with the latest command (fresh if it answered the state
 published at the interval's start, otherwise the one held from before), then publishes the new
-state. A watchdog zeroes the torque when commands stop.
+state. A watchdog zeroes the torque when commands stop. Needs a realtime priority and a quiet
+machine (docs: the loop tolerates about one sample of command delay).
 
-lockstep — sample k+1 is integrated only when the command answering sample k has arrived (or a
-timeout applies zero torque), and /clock carries the sample time: deterministic, so a run equals
-`simulation.simulate` of the same configuration.
-
-Every message of sample k is stamped with the sample time k·T since the plant started.
+Every message of sample k is stamped with the sample time k·T since the plant started. Whatever
+the loop does, the node's one thread keeps serving the executor between samples, so parameter
+services, the diagnostics timer and commands are answered; a runaway trips the drive
+(`hardware.velocity_limit`) and ends the node with one error line and exit status 1.
 """
 from __future__ import annotations
 
@@ -29,12 +34,13 @@ from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, d
                                            describe, diagnostic_status, joint_state, loop_qos,
                                            reduce_timer_slack, run_node, sample_stamp, stamp_ns,
                                            write_report)
-from svm_friction_ros.plant import HardwareOptions, ServoPlant
+from svm_friction_ros.loop_clock import DeadlineClock, PacedClock
+from svm_friction_ros.plant import DEFAULT_VELOCITY_LIMIT, HardwareOptions, PlantTripped, ServoPlant
 
 SYSTEMS = ("lugre", "lugre_nominal", "stribeck")
-CLOCK_MODES = ("realtime", "lockstep")
+CLOCK_MODES = ("paced", "realtime")
 REALTIME_LOOPS = ("deadline", "ros_timer")
-OVERRUN_POLICIES = ("skip", "catch_up")
+OVERRUN_POLICIES = DeadlineClock.POLICIES
 DEFAULT_MASS = {"lugre": 0.0022, "lugre_nominal": 0.0022, "stribeck": 0.0026}
 # round trips are measured from the state's publish time, kept for this many recent samples
 PUBLISH_TIME_RING = 256
@@ -55,7 +61,7 @@ class LoopStatistics:
     sample lists, so memory stays constant over long runs."""
 
     COUNTERS = ("samples", "commanded", "fresh", "bad_commands", "watchdog_samples",
-                "lockstep_timeouts", "overruns")
+                "command_timeouts", "overruns", "command_wait_ns")
     HISTOGRAMS = ("period", "jitter", "round_trip")
 
     def __init__(self):
@@ -89,6 +95,10 @@ class LoopStatistics:
     def round_trip(self, duration_ns: int) -> None:
         self._window["round_trip"].add(duration_ns)
 
+    def waited(self, duration_ns: int) -> None:
+        """Paced: how long the plant waited for a command (state published → command arrived)."""
+        self._window["command_wait_ns"] += duration_ns
+
     def restart(self) -> None:
         """Forget everything so far: the run's figures then cover the controlled part only,
         not the seconds before a controller connected."""
@@ -105,11 +115,15 @@ class LoopStatistics:
         return window
 
     @staticmethod
-    def rates(window: dict, seconds: float) -> dict:
-        """Rate, fresh fraction and timing percentiles of a window (or of the run's totals)."""
+    def rates(window: dict, seconds: float, period_s: float) -> dict:
+        """Rate, real-time factor, fresh fraction, the fraction of the time spent waiting for
+        commands, and timing percentiles of a window (or of the run's totals)."""
         commanded = window["commanded"]
-        figures = {"achieved_rate_hz": window["samples"] / seconds if seconds > 0 else math.nan,
-                   "fresh_command_fraction": window["fresh"] / commanded if commanded else math.nan}
+        rate = window["samples"] / seconds if seconds > 0 else math.nan
+        figures = {"achieved_rate_hz": rate, "real_time_factor": rate * period_s,
+                   "fresh_command_fraction": window["fresh"] / commanded if commanded else math.nan,
+                   "command_wait_fraction": window["command_wait_ns"] * 1e-9 / seconds
+                   if seconds > 0 else math.nan}
         figures.update(window["jitter"].summary("period_jitter"))
         figures["period_max_us"] = window["period"].maximum_us if window["period"].count else math.nan
         figures.update(window["round_trip"].summary("round_trip"))
@@ -144,7 +158,7 @@ class PlantNode(Node):
         self._friction_pub = self.create_publisher(JointState, "/servo/friction", publisher_qos)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._clock_pub = (self.create_publisher(Clock, "/clock", publisher_qos)
-                           if self.clock_mode == "lockstep" else None)
+                           if self.clock_mode == "paced" else None)
         self._command_sub = self.create_subscription(JointState, "/servo/command", self._on_command, qos)
         self._state_msg = joint_state("position", "velocity", "effort")
         self._friction_msg = joint_state("velocity", "effort")
@@ -156,28 +170,49 @@ class PlantNode(Node):
         self._start_ns = 0
         self._window_start_ns = time.monotonic_ns()
         self._running = True
-        self._next_deadline_ns = None   # realtime "deadline" clock, once started
-        self._overrun = p("realtime_overrun")
-        self._cache_timeouts()
-        self.add_post_set_parameters_callback(lambda _parameters: self._cache_timeouts())
+        self._started = False
+        self._answer: float | None = None      # paced: the torque answering the current sample
+        self._pace = PacedClock(self._period_ns, p("real_time_factor"))
+        self._deadline = DeadlineClock(self._period_ns, p("realtime_overrun"))
+        self._cache_live_values()
+        self.add_post_set_parameters_callback(self._on_parameters_set)
         self.create_timer(1.0, self._publish_diagnostics)
 
         self._gate_seen_ns = None
         if p("start_gate_node"):
             self.get_logger().info(f"waiting for node {p('start_gate_node')!r} to subscribe to "
                                    + ", ".join(RECORDED_LOOP_TOPICS))
-        if self.clock_mode == "lockstep":
-            self._awaiting_since_ns = None
-            self._lockstep_timer = self.create_timer(0.005, self._lockstep_tick)
-            self.get_logger().info("lockstep: waiting for a controller on /servo/command")
+        if self.clock_mode == "paced":
+            self.get_logger().info("paced: waiting for a controller on /servo/command")
+        self._start_timer = self.create_timer(0.005, self._start_when_ready)
+
+    def _start_when_ready(self) -> None:
+        """Sample 0 once the start gate is open (and, paced, a controller is connected)."""
+        if not self._running or not self._start_gate_open():
+            return
+        if self.clock_mode == "paced" and not self._controller_connected():
+            return
+        self._start_timer.cancel()
+        self._started = True
+        self._start_ns = time.monotonic_ns()
+        if self.clock_mode == "paced":
+            self.get_logger().info(f"paced: controller connected, starting at real-time factor "
+                                   f"{self._pace.real_time_factor:g}")
+            self._pace.start(0, self._start_ns)
+        elif self._value("realtime_loop") == "ros_timer":
+            self._last_tick_ns = self._start_ns
+            self._timer = self.create_timer(self._period_ns * 1e-9, self._timer_tick)
         else:
-            self._gate_timer = self.create_timer(0.005, self._realtime_gate_tick)
+            reduce_timer_slack()
+            self._previous_ns = self._start_ns
+            self._deadline.start(self._start_ns)
+        self._publish_sample(0.0)
 
     def _start_gate_open(self) -> bool:
         """True once a node named `start_gate_node` (or `<start_gate_node>_…`, as the recorder's
         intake node) has subscribed to every loop topic for GATE_SETTLE_S; always true without a
         gate. The graph shows a subscription before every publisher has matched it (measured: the
-        controller's first ~25 commands missing from a lockstep bag), hence the settling time."""
+        controller's first ~25 commands missing from a paced bag), hence the settling time."""
         gate = self._value("start_gate_node")
         if not gate:
             return True
@@ -193,10 +228,14 @@ class PlantNode(Node):
             self._gate_seen_ns = now_ns
         return now_ns - self._gate_seen_ns >= GATE_SETTLE_S * 1e9
 
-    def _realtime_gate_tick(self) -> None:
-        if self._running and self._start_gate_open():
-            self._gate_timer.cancel()
-            self._start_realtime(self._value("realtime_loop"))
+    def _controller_connected(self) -> bool:
+        """A node both subscribes to /servo/state and publishes /servo/command. Counting each
+        topic alone is not enough: the controller's command publisher exists before its state
+        subscription, and a sample 0 published in between is never answered."""
+        commanding = {(i.node_namespace, i.node_name) for i in self.get_publishers_info_by_topic("/servo/command")}
+        state_readers = self.get_subscriptions_info_by_topic("/servo/state")
+        return (self._state_pub.get_subscription_count() >= len(state_readers)  # all matched
+                and any((i.node_namespace, i.node_name) in commanding for i in state_readers))
 
     # --- parameters --------------------------------------------------------------------------
 
@@ -217,6 +256,8 @@ class PlantNode(Node):
                                             "_neg: ẋ < 0)", read_only=True))
         read_only = [
             ("hardware.torque_limit", math.inf, "amplifier saturation [N·m] (inf: none)"),
+            ("hardware.velocity_limit", DEFAULT_VELOCITY_LIMIT,
+             "the drive trips (the node stops, exit status 1) above this |ẋ| [rad/s] (inf: never)"),
             ("hardware.encoder_resolution", 0.0, "rad per encoder count (0: ideal sensor)"),
             ("hardware.velocity_from_encoder", False, "velocity by differencing encoder counts"),
             ("hardware.position_noise", 0.0, "std of additive position noise [rad]"),
@@ -225,25 +266,28 @@ class PlantNode(Node):
         ]
         for name, default, text in read_only:
             self.declare_parameter(name, default, describe(text, read_only=True))
-        self.declare_parameter("clock_mode", "realtime",
-                               describe("realtime (wall clock) or lockstep (waits for each command)",
+        self.declare_parameter("clock_mode", "paced",
+                               describe("paced (waits for each command, paced by real_time_factor) "
+                                        "or realtime (wall-clock deadlines, stale commands held)",
                                         read_only=True, choices=CLOCK_MODES))
+        self.declare_parameter("real_time_factor", 1.0,
+                               describe("paced: sample time per wall time, at most (0: as fast as "
+                                        "the controller answers)", low=0.0, high=1000.0))
         self.declare_parameter("sample_period", 0.001,
                                describe("T [s]", low=1e-4, high=0.1, read_only=True))
         self.declare_parameter("watchdog_timeout", 0.02,
                                describe("realtime: zero torque after this long without a command [s]",
                                         low=0.002, high=10.0))
-        self.declare_parameter("lockstep_command_timeout", 1.0,
-                               describe("lockstep: zero torque if no command after this long [s]",
-                                        low=0.001, high=60.0))
+        self.declare_parameter("command_timeout", 1.0,
+                               describe("paced: zero torque for a sample whose command has not "
+                                        "come after this long [s]", low=0.001, high=60.0))
         self.declare_parameter("duration", 0.0,
                                describe("stop after this much sample time [s] (0: run until stopped)",
                                         low=0.0, high=1e6, read_only=True))
         self.declare_parameter("realtime_loop", "deadline",
-                               describe("sample clock: the node's one thread serving callbacks until "
-                                        "each absolute deadline, or a rclpy timer (the naive "
-                                        "baseline)", read_only=True,
-                                        choices=REALTIME_LOOPS))
+                               describe("realtime sample clock: absolute deadlines served by the "
+                                        "node's one thread, or a rclpy timer (the naive baseline)",
+                                        read_only=True, choices=REALTIME_LOOPS))
         self.declare_parameter("realtime_overrun", "skip",
                                describe("deadline clock after a missed period: skip (resume from "
                                         "now) or catch_up (run the missed samples at once)",
@@ -263,6 +307,7 @@ class PlantNode(Node):
         system = p("system")
         overrides = {name: p(f"friction.{name}") for name in friction_from_parameters(system).as_parameters()}
         hardware = HardwareOptions(torque_limit=p("hardware.torque_limit"),
+                                   velocity_limit=p("hardware.velocity_limit"),
                                    encoder_resolution=p("hardware.encoder_resolution"),
                                    velocity_from_encoder=p("hardware.velocity_from_encoder"),
                                    position_noise=p("hardware.position_noise"),
@@ -271,11 +316,17 @@ class PlantNode(Node):
         return ServoPlant(p("mass"), friction_from_parameters(system, overrides),
                           sample_period=p("sample_period"), hardware=hardware)
 
-    def _cache_timeouts(self) -> None:
+    def _cache_live_values(self) -> None:
         """The live parameters, read once per change instead of once per sample. Their ranges
         (which also refuse NaN) and the read-only flags are enforced by the descriptors."""
         self._watchdog_ns = self._value("watchdog_timeout") * 1e9
-        self._lockstep_timeout_ns = self._value("lockstep_command_timeout") * 1e9
+        self._command_timeout_ns = self._value("command_timeout") * 1e9
+
+    def _on_parameters_set(self, parameters) -> None:
+        self._cache_live_values()
+        if any(p.name == "real_time_factor" for p in parameters):
+            self._pace.set_real_time_factor(self._value("real_time_factor"), self._plant.sample_index,
+                                            time.monotonic_ns())
 
     # --- one sample ---------------------------------------------------------------------------
 
@@ -312,57 +363,80 @@ class PlantNode(Node):
                                    f"({list(msg.effort)}): applying zero torque",
                                    throttle_duration_sec=1.0)
             torque = 0.0
-        command = ReceivedCommand(index, torque, received_ns)
         if self._latest is None:
             self.stats.restart()
             self._window_start_ns = received_ns
             self.get_logger().info(f"first command (for sample {index}): loop statistics start now")
-        self._latest = command
-        if self.clock_mode == "lockstep":
-            if index == self._plant.sample_index and self._awaiting_since_ns is not None:
-                self._lockstep_step(torque)
-            return
+        self._latest = ReceivedCommand(index, torque, received_ns)
         newest = self._plant.sample_index
-        if 0 <= newest - index < PUBLISH_TIME_RING:
-            self.stats.round_trip(received_ns - self._publish_ns[index % PUBLISH_TIME_RING])
+        if not 0 <= newest - index < PUBLISH_TIME_RING:
+            return
+        waited = received_ns - self._publish_ns[index % PUBLISH_TIME_RING]
+        self.stats.round_trip(waited)
+        if self.clock_mode == "paced" and index == newest and self._answer is None and self._started:
+            self.stats.waited(waited)
+            self._answer = torque
+
+    def spin_once(self, executor) -> None:
+        """One turn of the node's only thread: serve the executor, or run a sample that is due."""
+        if not self._started or not self._running:
+            executor.spin_once(timeout_sec=0.1)
+        elif self.clock_mode == "paced":
+            self._paced_turn(executor)
+        elif self._value("realtime_loop") == "ros_timer":
+            executor.spin_once(timeout_sec=0.1)
+        else:
+            self._deadline_turn(executor)
+
+    # --- paced --------------------------------------------------------------------------------
+
+    def _paced_turn(self, executor) -> None:
+        """Wait for the command answering the current sample (zero torque after
+        command_timeout), then for the sample's wall-clock time; then run it. A sample runs only
+        after at least one executor turn since the last, so nothing waiting is ever starved."""
+        now_ns = time.monotonic_ns()
+        index = self._plant.sample_index
+        if self._answer is None:
+            waited_ns = now_ns - self._publish_ns[index % PUBLISH_TIME_RING]
+            if waited_ns < self._command_timeout_ns:
+                executor.spin_once(timeout_sec=min(self._command_timeout_ns - waited_ns, 1e8) * 1e-9)
+                return
+            self.stats.count("command_timeouts")
+            self.get_logger().warn(f"paced: no command for sample {index} within "
+                                   f"{self._value('command_timeout')} s, applying zero torque",
+                                   throttle_duration_sec=1.0)
+            self.stats.sample(None, self._period_ns, True, False, False, 1)
+            self._paced_step(0.0)
+            return
+        remaining_ns = self._pace.due_ns(index + 1) - now_ns
+        if remaining_ns > 0:
+            executor.spin_once(timeout_sec=remaining_ns * 1e-9)
+            return
+        self.stats.sample(None, self._period_ns, True, True, False, 1)
+        self._paced_step(self._answer)
+
+    def _paced_step(self, torque: float) -> None:
+        self._answer = None
+        self._step(torque)
+        self._pace.published(self._plant.sample_index, time.monotonic_ns())
 
     # --- realtime -----------------------------------------------------------------------------
 
-    def _start_realtime(self, loop: str) -> None:
-        self._start_ns = time.monotonic_ns()
-        self._publish_sample(0.0)
-        if loop == "ros_timer":
-            self._last_tick_ns = self._start_ns
-            self._timer = self.create_timer(self._period_ns * 1e-9, self._timer_tick)
-        else:
-            reduce_timer_slack()
-            self._previous_ns = self._start_ns
-            self._next_deadline_ns = self._start_ns + self._period_ns
-
-    def spin_once(self, executor) -> None:
-        """One turn of the node's only thread. With the deadline clock: serve callbacks (the
-        commands) until the next absolute deadline t0 + k·T, then run the sample; no drift.
-        After an overrun (a whole period missed) `realtime_overrun` decides: `skip` resumes the
-        clock from now, so a machine that froze froze the emulated physics too, and the loop
-        stays closed; `catch_up` runs the missed samples at once, keeping sample time locked to
-        the wall clock but open-loop for their duration (measured: about 10 % fewer fresh
-        commands on a loaded machine, bench/bench_loop.py). One thread, not a clock thread
-        beside the executor: measured, handing the GIL between the two cost more than it gave."""
-        if self._next_deadline_ns is None or not self._running:
-            executor.spin_once(timeout_sec=0.1)
-            return
-        remaining_ns = self._next_deadline_ns - time.monotonic_ns()
+    def _deadline_turn(self, executor) -> None:
+        """Serve callbacks (the commands) until the next absolute deadline t0 + k·T, then run
+        the sample. A sample that ends past the following deadline is an overrun (the policy is
+        DeadlineClock's); the executor then still gets one turn before the next sample, so a
+        machine that falls behind keeps answering commands, timers and services."""
+        remaining_ns = self._deadline.remaining_ns(time.monotonic_ns())
         if remaining_ns > 0:
             executor.spin_once(timeout_sec=remaining_ns * 1e-9)
             return
         now_ns = time.monotonic_ns()
         self._realtime_sample(now_ns, now_ns - self._previous_ns)
         self._previous_ns = now_ns
-        self._next_deadline_ns += self._period_ns
-        if now_ns - self._next_deadline_ns > 0 and self._overrun == "skip":
-            # a whole period missed (the process was not scheduled): resume the clock from now
+        if self._deadline.advance(time.monotonic_ns()):
             self.stats.count("overruns")
-            self._next_deadline_ns = now_ns + self._period_ns
+            executor.spin_once(timeout_sec=0.0)
 
     def _timer_tick(self) -> None:
         now_ns = time.monotonic_ns()
@@ -384,21 +458,6 @@ class PlantNode(Node):
                           command is not None, fresh, silent and command is not None, age)
         self._step(torque)
 
-    def _step(self, torque: float) -> None:
-        """One sample of the emulated servo, then its state published. When the integrator cannot
-        reach the sample end (a loop that has run away: |ẋ| of 1e5 rad/s and more make the
-        friction ODE too stiff), the plant stops with one error line and exit status 1, like a
-        drive tripping on over-speed; the controller reports the state stale."""
-        plant = self._plant
-        try:
-            applied = plant.step(torque)
-        except RuntimeError as error:
-            reason = (f"stopping: the emulated servo ran away at sample {plant.sample_index} "
-                      f"(x = {plant.position:.3g} rad, ẋ = {plant.velocity:.3g} rad/s): {error}")
-            self._finish(reason, exit_status=1)
-            return
-        self._publish_sample(applied)
-
     def _update_watchdog(self, tripped: bool) -> None:
         if tripped and not self._watchdog_tripped:
             self.get_logger().error(f"watchdog: no command for {self._value('watchdog_timeout'):.3f} s, "
@@ -407,40 +466,19 @@ class PlantNode(Node):
             self.get_logger().info("watchdog: commands are back, control resumed")
         self._watchdog_tripped = tripped
 
-    # --- lockstep ---------------------------------------------------------------------------
-
-    def _lockstep_tick(self) -> None:
-        """Publish sample 0 once a controller is connected; afterwards enforce the timeout."""
-        if not self._running:
+    def _step(self, torque: float) -> None:
+        """One sample of the emulated servo, then its state published. A tripped drive (over-speed,
+        or dynamics too stiff to integrate: a loop that has run away) stops the node with one
+        error line and exit status 1; the controller then reports the state stale."""
+        plant = self._plant
+        try:
+            applied = plant.step(torque)
+        except PlantTripped as error:
+            self._finish(f"stopping: the emulated servo ran away at sample {plant.sample_index} "
+                         f"(x = {plant.position:.3g} rad, ẋ = {plant.velocity:.3g} rad/s): {error}",
+                         exit_status=1)
             return
-        now_ns = time.monotonic_ns()
-        if self._awaiting_since_ns is None:
-            if self._controller_connected() and self._start_gate_open():
-                self.get_logger().info("lockstep: controller connected, starting")
-                self._start_ns = now_ns
-                self._awaiting_since_ns = now_ns
-                self._publish_sample(0.0)
-            return
-        if now_ns - self._awaiting_since_ns > self._lockstep_timeout_ns:
-            self.stats.count("lockstep_timeouts")
-            self.get_logger().warn(f"lockstep: no command for sample {self._plant.sample_index} within "
-                                   f"{self._value('lockstep_command_timeout')} s, applying zero torque",
-                                   throttle_duration_sec=1.0)
-            self._lockstep_step(0.0, answered=False)
-
-    def _controller_connected(self) -> bool:
-        """A node both subscribes to /servo/state and publishes /servo/command. Counting each
-        topic alone is not enough: the controller's command publisher exists before its state
-        subscription, and a sample 0 published in between is never answered."""
-        commanding = {(i.node_namespace, i.node_name) for i in self.get_publishers_info_by_topic("/servo/command")}
-        state_readers = self.get_subscriptions_info_by_topic("/servo/state")
-        return (self._state_pub.get_subscription_count() >= len(state_readers)  # all matched
-                and any((i.node_namespace, i.node_name) in commanding for i in state_readers))
-
-    def _lockstep_step(self, torque: float, answered: bool = True) -> None:
-        self.stats.sample(None, self._period_ns, True, answered, False, 1)
-        self._awaiting_since_ns = time.monotonic_ns()
-        self._step(torque)
+        self._publish_sample(applied)
 
     # --- reporting and shutdown ---------------------------------------------------------------
 
@@ -449,17 +487,19 @@ class PlantNode(Node):
         seconds = (now_ns - self._window_start_ns) * 1e-9
         self._window_start_ns = now_ns
         window = self.stats.roll_window()
-        figures = LoopStatistics.rates(window, seconds)      # the last second
-        figures.update(self.stats.counters())                 # since the start
+        figures = LoopStatistics.rates(window, seconds, self._period_ns * 1e-9)   # the last second
+        figures.update(self.stats.counters())                                      # since the start
+        run = self.run_figures()
         figures.update(clock_mode=self.clock_mode, sample=self._plant.sample_index,
                        watchdog="tripped" if self._watchdog_tripped else "ok",
-                       run_fresh_command_fraction=self.run_figures()["fresh_command_fraction"])
+                       run_fresh_command_fraction=run["fresh_command_fraction"],
+                       run_real_time_factor=run["real_time_factor"])
         level, message = DiagnosticStatus.OK, "running"
         if self._watchdog_tripped:
             level, message = DiagnosticStatus.ERROR, "watchdog: no commands, torque zeroed"
         elif self._latest is None:
             level, message = DiagnosticStatus.WARN, "waiting for commands"
-        elif window["bad_commands"] or window["lockstep_timeouts"]:
+        elif window["bad_commands"] or window["command_timeouts"]:
             level, message = DiagnosticStatus.WARN, "bad or missing commands"
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
@@ -469,7 +509,7 @@ class PlantNode(Node):
     def run_figures(self) -> dict:
         """The whole run's rates and percentiles; the rate is against the wall clock."""
         elapsed = (time.monotonic_ns() - self._start_ns) * 1e-9 if self._start_ns else 0.0
-        return LoopStatistics.rates(self.stats.total, elapsed)
+        return LoopStatistics.rates(self.stats.total, elapsed, self._period_ns * 1e-9)
 
     def _finish(self, reason: str, exit_status: int = 0) -> None:
         if self._running:
@@ -486,6 +526,8 @@ class PlantNode(Node):
         report = self.run_figures()
         report.update(self.stats.counters())
         report.update(node="plant_node", clock_mode=self.clock_mode,
+                      real_time_factor_target=self._pace.real_time_factor,
+                      paced_restarts=self._pace.restarts,
                       samples_integrated=self._plant.sample_index,
                       position=self._plant.position, velocity=self._plant.velocity)
         write_report(self.options.report_file, report)
