@@ -5,6 +5,8 @@ un-whitened state-space form on the same data, and the predict_one latency.
     .venv/bin/python bench/bench_svr.py                 # 300, 1,000, 20,000, 100,000 samples
     .venv/bin/python bench/bench_svr.py --skip-largest  # without 100,000
     .venv/bin/python bench/bench_svr.py --quick         # 300 and 1,000 only
+    .venv/bin/python bench/bench_svr.py --threads       # only: the Clarabel fits' dependence on
+                                                        # RAYON_NUM_THREADS = 1, 2, 4, 8
 
 Data: velocities uniform on [-1.2, 1.2] (seed 0), friction = Table 1 LuGre static map, the paper's
 C = 1e5, eps = 1e-4; plus a 1 kHz log-like set (v = cos t, 20 s, noise 1e-4) whose knot spacings
@@ -16,6 +18,7 @@ process CPU on a shared machine: compare the ratios printed from the same run.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import resource
@@ -68,14 +71,19 @@ def child(kind, n, solver, backend, trace=False):
                           objective=m.objective_,
                           dual_objective=m.dual_objective_, status=m.status_, n_iter=m.n_iter_,
                           knots=len(m.knots_), rss_delta_mb=rss_mb() - base,
+                          intercept=m.intercept_,
+                          coef_sha=hashlib.sha256(m.dual_coef_.tobytes()).hexdigest()[:16],
+                          max_abs_coef=float(np.max(np.abs(m.dual_coef_))),
                           tracemalloc_peak_mb=tm_peak / 2 ** 20,
                           max_resid=m.max_abs_residual_)))
 
 
-def run_child(kind, n, solver="sparse", backend=None, timeout=900, trace=False):
+def run_child(kind, n, solver="sparse", backend=None, timeout=900, trace=False, threads=None):
+    """threads: RAYON_NUM_THREADS of the child (rayon reads it once, so it is set at its start)."""
     cmd = [sys.executable, os.path.abspath(__file__), "--child", kind, str(n), solver,
            backend or "-"] + (["--tracemalloc"] if trace else [])
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    env = None if threads is None else dict(os.environ, RAYON_NUM_THREADS=str(threads))
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
     if out.returncode != 0:
         return dict(kind=kind, n=n, solver=f"{solver}/{backend}", error=out.stderr.strip()[-300:])
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -160,12 +168,38 @@ def latency(model, n_calls=100_000):
     return np.percentile(laps, [50, 99]) / 1e3, np.percentile(empty, [50, 99]) / 1e3
 
 
+def thread_counts(sizes):
+    """The Clarabel fits (sparse primal; dense dual with backend="clarabel") in fresh processes
+    with RAYON_NUM_THREADS = 1, 2, 4, 8: time, and whether objective, intercept and dual_coef_
+    are bitwise those of the 1-thread run (else how far apart)."""
+    print("\n## Clarabel fits against RAYON_NUM_THREADS, fresh process per fit")
+    print(f"{'samples':>8} {'solver':<16} {'threads':>7} {'fit s':>7} {'CPU s':>6} "
+          f"{'objective':>20} {'bitwise':>7} {'obj rel':>8} {'b diff':>8}")
+    cases = [("sparse", None, n) for n in sizes] + [("dense", "clarabel", n)
+                                                     for n in (300, 1000) if n in sizes]
+    for solver, backend, n in cases:
+        first = None
+        for t in (1, 2, 4, 8):
+            r = run_child("uniform", n, solver, backend, threads=t)
+            if "error" in r:
+                print(f"{n:>8} {solver:<16} {t:>7} ERROR {r['error']}")
+                continue
+            first = first or r
+            same = all(r[k] == first[k] for k in ("objective", "intercept", "coef_sha"))
+            rel = abs(r["objective"] - first["objective"]) / abs(first["objective"])
+            print(f"{n:>8} {r['solver']:<16} {t:>7} {r['time']:>7.2f} {r['cpu']:>6.2f} "
+                  f"{r['objective']:>20.12f} {'yes' if same else 'NO':>7} {rel:>8.1e} "
+                  f"{abs(r['intercept'] - first['intercept']):>8.1e}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--skip-largest", action="store_true", help="leave out 100,000 samples")
     ap.add_argument("--quick", action="store_true", help="only 300 and 1,000 samples")
     ap.add_argument("--tracemalloc", action="store_true",
                     help="also report tracemalloc's peak (Python/numpy memory; slows fits ~3x)")
+    ap.add_argument("--threads", action="store_true",
+                    help="only the Clarabel fits' dependence on RAYON_NUM_THREADS = 1, 2, 4, 8")
     ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -175,6 +209,10 @@ def main():
 
     sizes = [300, 1000] if args.quick else [300, 1000, 20_000] + ([] if args.skip_largest
                                                                    else [100_000])
+    if args.threads:
+        print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start")
+        thread_counts(sizes)
+        return
     print(f"spline-kernel SVR, C = {C:g}, eps = {EPS:g}, Table 1 LuGre static map; "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start")
     print("\n## Sparse primal (Clarabel), fresh process per fit")

@@ -25,7 +25,9 @@ With one slack ``t_i ≥ 0`` per sample (``|f(s_i) − y_i| ≤ ε + t_i``) the 
 O(l) non-zeros; it is solved by Clarabel (interior point).  The un-whitened form fails
 (Clarabel: "InsufficientProgress" at 1,000 samples, "NumericalError" at 20,000), OSQP on the
 whitened form is accurate at 300 samples but slow and "solved inaccurate" at 1,000 — see
-``bench/bench_svr.py`` and the README.
+``bench/bench_svr.py`` and the README.  Its result does not depend on rayon's thread count: with
+RAYON_NUM_THREADS = 1, 2, 4, 8 the objective and multipliers were bitwise identical at 300, 20,000
+and 100,000 samples (``bench/bench_svr.py --threads``), so it keeps rayon's default pool.
 
 The dual coefficients ``β_i = α*_i − α_i`` of (11) are the multipliers of the two tube rows, so
 ``dual_coef_``, ``support_vectors_`` and b̄ of (13) come from the primal solve.  Between knots the
@@ -35,6 +37,10 @@ is linear: the prediction is a bisection plus a cubic, O(log n) for any model si
 ``solver="dense"`` solves the dense dual (11) itself (l² kernel entries; fine up to ~1,000
 samples) with OSQP, the design card's solver, as the reference.  It uses the variables
 (β, α) with α* = β + α, which is (11) exactly but has a quarter of the Hessian non-zeros.
+With ``backend="clarabel"`` it factors on one thread (``max_threads = 1``): with rayon's default
+pool the dense KKT system's result depended on the thread count from about 700 samples on
+(1,000 samples of the bench, RAYON_NUM_THREADS = 1, 2, 4, 8: objectives 1.5e-9 relative apart,
+β 1.3e-4 of max|β|); on one thread it is bitwise identical and, on 2 CPUs, no slower (2.5-3.0 s).
 """
 from __future__ import annotations
 
@@ -125,7 +131,8 @@ def _representer(knots, weights, s):
 # QP back ends: min ½xᵀPx + qᵀx  s.t.  lo <= A x <= up   (OSQP's form; multipliers y in its
 # sign convention, Px + q + Aᵀy = 0, y > 0 where the upper bound is active)
 
-def _qp(P, q, A, lo, up, backend, tol, max_iter):
+def _qp(P, q, A, lo, up, backend, tol, max_iter, max_threads=0):
+    """max_threads: Clarabel's thread limit for its direct solver, 0 = rayon's pool."""
     P = sp.triu(sp.csc_matrix(P)).tocsc()
     A = sp.csc_matrix(A)
     if backend == "osqp":
@@ -167,6 +174,7 @@ def _qp(P, q, A, lo, up, backend, tol, max_iter):
         # 100,000 samples 18.5 s against 20.7 s wall (15.3 / 16.2 s CPU), 20,000 samples 2.5 s
         # against 2.9 s, objectives equal to 1e-11 relative.
         st.direct_solve_method = "faer"
+        st.max_threads = max_threads
         sol = clarabel.DefaultSolver(P, q, Ac, bc, cones, st).solve()
         z = np.asarray(sol.z, float)
         y = np.zeros(A.shape[0])
@@ -257,7 +265,9 @@ def _solve_dense(z, y, C, eps, backend, tol, max_iter):
                    sp.hstack([eye, eye])]).tocsc()
     lo = np.concatenate([[0.0], np.zeros(2 * n)])
     up = np.concatenate([[0.0], np.full(2 * n, C)])
-    r = _qp(P, q, A, lo, up, backend, tol, max_iter)
+    # one thread: deterministic (faer's multithreaded supernodal LDLᵀ of this dense system
+    # varies with the thread count, see the module docstring)
+    r = _qp(P, q, A, lo, up, backend, tol, max_iter, max_threads=1)
     beta, alpha = r["x"][:n], r["x"][n:]
     alpha = np.clip(alpha, 0.0, C)
     alpha_star = np.clip(beta + alpha, 0.0, C)

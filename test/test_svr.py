@@ -4,9 +4,14 @@ prediction paths (fast scalar, vectorised, the paper's (14)), model file.
 References are written here, not imported from the code under test: the kernel in Gunn's
 integral form and by quadrature, the static friction map of Table 1, the dense dual (11) in its
 literal (α, α*) variables solved by a different solver (Clarabel interior point) than the dense
-code path of the module (OSQP on (β, α))."""
+code path of the module (OSQP on (β, α)).  The reference is deterministic: its direct solver is
+Clarabel's single-threaded QDLDL, and a test solves it with RAYON_NUM_THREADS = 1, 2, 4, 8."""
 import json
+import os
 import pickle
+import subprocess
+import sys
+from pathlib import Path
 
 import clarabel
 import numpy as np
@@ -40,7 +45,13 @@ def gunn_kernel(a, b):
 
 
 def dense_dual_reference(z, y, C=C, eps=EPS):
-    """(11) verbatim in (α, α*), Clarabel.  Returns (primal objective = −dual optimum, β)."""
+    """(11) verbatim in (α, α*), Clarabel.  Returns (primal objective = −dual optimum, β).
+
+    The direct solver is QDLDL (simplicial LDLᵀ, one thread), not Clarabel's default: on this
+    dense KKT system "auto" picks faer's multithreaded supernodal LDLᵀ, whose result depends on
+    rayon's thread count — measured at l = 300, RAYON_NUM_THREADS = 1, 2, 4, 8: the optimum
+    varied by 9e-10 relative and β by 3e-7 of max|β|.  With QDLDL both are bitwise identical
+    (1.5 s per solve instead of 0.8 s)."""
     n = len(z)
     K = gunn_kernel(z, z)
     P = sp.csc_matrix(np.block([[K, -K], [-K, K]]))          # variables (α, α*), β = α* − α
@@ -51,6 +62,8 @@ def dense_dual_reference(z, y, C=C, eps=EPS):
     st = clarabel.DefaultSettings()
     st.verbose = False
     st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-10
+    st.direct_solve_method = "qdldl"
+    st.max_threads = 1
     sol = clarabel.DefaultSolver(sp.triu(P).tocsc(), q, A, b,
                                  [clarabel.ZeroConeT(1), clarabel.NonnegativeConeT(4 * n)],
                                  st).solve()
@@ -138,6 +151,70 @@ def test_sparse_optimum_equals_independent_dense_dual(sparse300, reference300, d
     primal, dual = certificate(sparse300, *data300)
     assert primal == pytest.approx(sparse300.objective_, rel=1e-9)
     assert primal - dual < 1e-6 * primal
+
+
+THREAD_COUNTS = (1, 2, 4, 8)
+DENSE_CLARABEL_SAMPLES = 700
+"""The module's dense dual with Clarabel (faer's supernodal LDLᵀ) depended on the thread count
+from about this size on, not at 300 samples."""
+
+
+def _hex(a):
+    return [float(x).hex() for x in np.atleast_1d(np.asarray(a, float))]
+
+
+def _solve_in_this_process():
+    """Child of the thread-count test (RAYON_NUM_THREADS set before clarabel was imported): the
+    reference, the trainer's sparse fit and the module's dense Clarabel fit, as exact hex floats."""
+    before = len(os.listdir("/proc/self/task"))
+    v = np.linspace(-1.2, 1.2, 300)
+    y = lugre_static(v)
+    ref_obj, ref_beta = dense_dual_reference(v - v.min(), y)
+    sparse = SplineSVR(C=C, epsilon=EPS).fit(v, y)
+    vd = np.linspace(-1.2, 1.2, DENSE_CLARABEL_SAMPLES)
+    yd = lugre_static(vd)
+    dense = SplineSVR(C=C, epsilon=EPS, solver="dense", backend="clarabel").fit(vd, yd)
+    print(json.dumps({
+        "threads_spawned": len(os.listdir("/proc/self/task")) - before,
+        "reference": {"objective": _hex(ref_obj), "beta": _hex(ref_beta)},
+        "sparse": {"objective": _hex(sparse.objective_), "dual_coef": _hex(sparse.dual_coef_),
+                   "intercept": _hex(sparse.intercept_), "knot_values": _hex(sparse.knot_values_)},
+        "dense_clarabel": {"objective": _hex(dense.objective_),
+                           "dual_coef": _hex(dense.dual_coef_),
+                           "intercept": _hex(dense.intercept_)}}))
+
+
+def test_reference_and_clarabel_fits_do_not_depend_on_the_thread_count(sparse300, reference300):
+    """Fresh processes with RAYON_NUM_THREADS = 1, 2, 4, 8 (rayon reads it once, when its pool
+    starts, so it is set before the import): the same objective and multipliers to the last bit,
+    for the reference and for both of the module's Clarabel paths."""
+    here = Path(__file__).resolve().parent
+    code = (f"import sys; sys.path[:0] = [{str(here)!r}, {str(here.parent)!r}]; "
+            "import test_svr; test_svr._solve_in_this_process()")
+    children = {}
+    for n in THREAD_COUNTS:                      # concurrently: the machine may have 2 CPUs
+        env = dict(os.environ, RAYON_NUM_THREADS=str(n))
+        children[n] = subprocess.Popen([sys.executable, "-c", code], env=env, cwd=here.parent,
+                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    results = {}
+    for n, child in children.items():
+        out, err = child.communicate(timeout=120)
+        assert child.returncode == 0, err[-2000:]
+        results[n] = json.loads(out.strip().splitlines()[-1])
+    for n, r in results.items():
+        # the setting took effect: rayon's pool has that many threads (else nothing was tested)
+        assert r["threads_spawned"] >= n, (n, r["threads_spawned"])
+    first = results[THREAD_COUNTS[0]]
+    for n in THREAD_COUNTS[1:]:
+        for path in ("reference", "sparse", "dense_clarabel"):
+            for name, value in first[path].items():
+                assert results[n][path][name] == value, f"{path}.{name} differs at {n} threads"
+    # and it is the reference of this process too, and still agrees with the sparse optimum
+    ref_obj, ref_beta = reference300
+    assert first["reference"]["objective"] == _hex(ref_obj)
+    assert first["reference"]["beta"] == _hex(ref_beta)
+    assert first["sparse"]["objective"] == _hex(sparse300.objective_)
+    assert sparse300.objective_ == pytest.approx(ref_obj, rel=1e-6)
 
 
 def test_sparse_optimum_equals_independent_dense_dual_on_random_samples():
