@@ -2,8 +2,8 @@
 
 Each variant runs the real nodes with system 1's config for --duration seconds of realtime
 samples; the figures come from the plant's end-of-run report (histograms of every sample, so
-exact percentiles) and from psutil (CPU and resident memory per node). Then a lockstep run
-gives samples per second. Variants run one after another in the same invocation, so they see
+exact percentiles) and from psutil (CPU and resident memory per node). Then a paced run as fast
+as possible (real_time_factor 0) gives samples per second. Variants run one after another in the same invocation, so they see
 the same machine load; the ratios to the baseline are what carries over to another machine.
 
     .venv/bin/python bench/bench_loop.py                 # 30 s per variant
@@ -98,7 +98,9 @@ def run_variant(name: str, parameters: dict, duration: float, clock_mode: str, e
     folder.mkdir(parents=True, exist_ok=True)
     runs: dict[str, NodeRun] = {}
     plant_extra = {"clock_mode": clock_mode, "duration": duration}
-    controller_extra = {"use_sim_time": "true"} if clock_mode == "lockstep" else {}
+    if clock_mode == "paced":
+        plant_extra["real_time_factor"] = 0.0
+    controller_extra = {"use_sim_time": "true"} if clock_mode == "paced" else {}
     try:
         if record:
             runs["recorder_node"] = NodeRun("recorder_node", [
@@ -110,7 +112,7 @@ def run_variant(name: str, parameters: dict, duration: float, clock_mode: str, e
                                  env, folder)
         sampler = Sampler(runs)
         started = time.monotonic()
-        deadline = started + (duration * 20 if clock_mode == "lockstep" else duration) + 60
+        deadline = started + (duration * 20 if clock_mode == "paced" else duration) + 60
         while runs["plant_node"].alive() and time.monotonic() < deadline:
             time.sleep(1.0)
             sampler.sample(time.monotonic() - started)
@@ -190,7 +192,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=30.0, help="realtime seconds per variant (≥ 30)")
     parser.add_argument("--variants", default=",".join(VARIANTS), help=f"comma list of {', '.join(VARIANTS)}")
-    parser.add_argument("--lockstep-duration", type=float, default=10.0, help="sample time of the lockstep run")
+    parser.add_argument("--paced-duration", type=float, default=10.0,
+                        help="sample time of the paced run as fast as possible")
     parser.add_argument("--record", action="store_true", help="run the recorder node too")
     parser.add_argument("--out", type=Path, help="folder for logs and reports (default: a temp dir)")
     parser.add_argument("--json", type=Path, help="write all figures here")
@@ -210,20 +213,20 @@ def main(argv=None) -> int:
         results[name] = run_variant(name, parameters, args.duration, "realtime", env, out, args.record)
     print("measuring the machine's floor: a bare FIFO sleep loop, 10 s ...", flush=True)
     floor = sleep_floor(10.0, 50)
-    print("running lockstep (fifo parameters) ...", flush=True)
-    lockstep = run_variant("lockstep", VARIANTS["fifo"][1], args.lockstep_duration, "lockstep", env, out, False)
+    print("running paced as fast as possible (fifo parameters) ...", flush=True)
+    paced = run_variant("paced", VARIANTS["fifo"][1], args.paced_duration, "paced", env, out, False)
     load_after = os.getloadavg()
     print_table(results, args.duration)
-    plant = lockstep["plant"]
-    print(f"\nlockstep: {plant.get('samples_integrated', 0)} samples at "
+    plant = paced["plant"]
+    print(f"\npaced, real_time_factor 0: {plant.get('samples_integrated', 0)} samples at "
           f"{plant.get('achieved_rate_hz', math.nan):.0f} samples/s "
-          f"({plant.get('lockstep_timeouts', 0)} timeouts)")
+          f"({plant.get('command_timeouts', 0)} timeouts)")
     print(f"machine floor (bare Python sleep loop, SCHED_FIFO {floor['priority']}, no ROS): lateness "
           f"p50 {floor['p50_us']:.0f} µs, p99 {floor['p99_us']:.0f} µs, max {floor['max_us']:.0f} µs, "
           f"{100 * floor['over_1ms_fraction']:.2f} % of wake-ups over 1 ms late")
     print(f"load average {load_before[0]:.2f} → {load_after[0]:.2f} (other work on this machine)")
     if args.json:
-        args.json.write_text(json.dumps({"realtime": results, "lockstep": lockstep, "floor": floor,
+        args.json.write_text(json.dumps({"realtime": results, "paced": paced, "floor": floor,
                                          "load": [load_before, load_after]}, indent=2))
     return 0
 

@@ -3,7 +3,8 @@
     .venv/bin/python bench/soak.py --minutes 10          # the run
     .venv/bin/python bench/soak.py --minutes 2 --out out/soak
 
-The plant runs realtime for exactly N minutes of sample time and waits (start_gate_node) until the
+The plant runs (paced by default, --clock-mode realtime for wall-clock deadlines) for exactly N
+minutes of sample time and waits (start_gate_node) until the
 recorder has subscribed, so the bag must hold every sample from 0. While it runs this script
 samples, every --every seconds, each process's RSS and CPU (psutil) and the loop figures the
 nodes publish on /diagnostics (rate, period jitter, state→command round trip, fresh-command
@@ -132,6 +133,7 @@ def recorded_counts(bag: Path) -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=float, default=10.0, help="sample time to run (default 10)")
+    parser.add_argument("--clock-mode", choices=("paced", "realtime"), default="paced")
     parser.add_argument("--system", type=int, choices=(1, 2), default=1)
     parser.add_argument("--every", type=float, default=10.0, help="seconds between samples of the table")
     parser.add_argument("--out", type=Path, default=REPO / "out" / "soak")
@@ -169,6 +171,7 @@ def main(argv=None) -> int:
         runs["plant_node"] = NodeRun("plant_node", [
             node_executable("plant_node"), "--ros-args", "--params-file", str(params),
             "-p", f"duration:={duration!r}", "-p", "start_gate_node:=recorder",
+            "-p", f"clock_mode:={args.clock_mode}",
             "-p", f"report_file:={reports['plant_node']}"], env, out)
         plant = runs["plant_node"]
         started = time.monotonic()

@@ -3,7 +3,7 @@
     bag_report out/pipeline/system1_pd/bag out/pipeline/system1_pd_svm/bag --out out/report
 
 Messages of one sample share that sample's stamp, so the topics are aligned by stamp, not by
-arrival time: a bag recorded in real time gives the same table as one recorded in lockstep.
+arrival time: a bag recorded in real time gives the same table as one recorded paced.
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The offline closed loop: the same plant and controller objects the ROS nodes wrap.
 
-Sample k, in the order of the ROS lockstep loop (so both produce the same trajectory):
+Sample k, in the order of the paced ROS loop (so both produce the same trajectory):
 
     t_k = plant.time;  y_k = plant.measure();  out_k = controller.command(t_k, *y_k);
     applied_k = plant.step(out_k.torque)

@@ -82,9 +82,12 @@ READ_ONLY_PLANT = {"system": st.sampled_from(["lugre", "stribeck", "lugre_nomina
 def out_of_range(low, high):
     """Outside [low, high] by more than rclpy's relative tolerance at the edges (1e-6: values
     that close to a bound count as on it)."""
-    return st.one_of(NOT_POSITIVE, NON_FINITE, HUGE,
-                     st.floats(min_value=0.0, max_value=low * (1 - 1e-5), exclude_min=True),
-                     st.floats(min_value=high * (1 + 1e-5), max_value=1.7e308))
+    if low > 0.0:
+        below = st.one_of(NOT_POSITIVE, st.floats(min_value=0.0, max_value=low * (1 - 1e-5),
+                                                  exclude_min=True))
+    else:                                     # 0 itself is allowed (real_time_factor)
+        below = st.floats(min_value=-1.7e308, max_value=-1e-5)
+    return st.one_of(below, NON_FINITE, HUGE, st.floats(min_value=high * (1 + 1e-5), max_value=1.7e308))
 
 
 def controller_bad_value():

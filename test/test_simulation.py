@@ -1,4 +1,4 @@
-"""Offline closed loop (sample order of the lockstep loop), trajectory files and metrics."""
+"""Offline closed loop (sample order of the paced loop), trajectory files and metrics."""
 import csv
 import math
 
@@ -20,7 +20,7 @@ def _plant(hardware=HardwareOptions()):
     return ServoPlant(0.0022, LuGreFriction.table1(), sample_period=1e-3, hardware=hardware)
 
 
-def test_simulate_is_the_lockstep_loop_sample_for_sample():
+def test_simulate_is_the_paced_loop_sample_for_sample():
     """measure → command → step, once each per sample: a hand-written loop gives identical arrays."""
     controller = PDSVMController(5.0, 1.0, SineReference())
     trajectory = simulate(_plant(NOISY), controller, 0.5)
