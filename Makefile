@@ -2,9 +2,13 @@
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# the real ROS 2 Jazzy command line (ros2 run/param/topic/node, ros2 launch): no wheels exist, so
+# its sources beside this repository are built into the venv (idempotent; its own stamp file)
+ROS2_CLI_INSTALLER ?= ../shared/ros2-cli/install.sh
+ROS2_CLI := $(VENV)/opt/ros2-cli/.installed
 
 .PHONY: setup demo reproduce test bench clean
-setup: $(STAMP)
+setup: $(STAMP) $(ROS2_CLI)
 
 $(STAMP): requirements.txt setup.py package.xml
 	python3 -m venv $(VENV)
@@ -12,6 +16,9 @@ $(STAMP): requirements.txt setup.py package.xml
 	$(VENV)/bin/pip install --quiet -r requirements.txt
 	$(VENV)/bin/pip install --quiet --no-deps --no-build-isolation -e .
 	touch $@
+
+$(ROS2_CLI): $(ROS2_CLI_INSTALLER) | $(STAMP)
+	$(ROS2_CLI_INSTALLER) $(VENV)
 
 demo: setup
 	$(VENV)/bin/svm_friction_pipeline --duration 20 --out out/demo --overwrite
