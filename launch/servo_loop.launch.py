@@ -1,0 +1,98 @@
+"""The emulated servo loop: plant_node and controller_node, and recorder_node with record:=true.
+
+    ros2 launch svm_friction_ros servo_loop.launch.py system:=2
+    ros2 launch svm_friction_ros servo_loop.launch.py system:=1 model:=out/model.json
+    ros2 launch svm_friction_ros servo_loop.launch.py system:=2 record:=true bag:=out/run1
+
+Each node gets its section of the system's parameter file from this package's share
+(config/system1_lugre.yaml for system:=1, config/system2_stribeck.yaml for system:=2, the same
+files `ros2 run ... --ros-args --params-file` takes), with the launch arguments on top. The
+sections are handed to launch_ros as dictionaries rather than as the file itself: the file's
+keys are the bare node names, which rcl matches only in the root namespace, so with
+namespace:=<ns> the file alone would leave every node at its built-in defaults; launch_ros
+writes a dictionary under the node's fully qualified name, which holds in any namespace.
+
+The same graph as the project's own `svm_friction_demo` (svm_friction_ros/launch.py): a paced
+controller uses sim time (the plant publishes /clock), a realtime loop runs at SCHED_FIFO
+priority 50 (refused with a warning where the user may not), and a recording plant starts
+sample 0 only once the recorder subscribes, so the bag holds the run from its start. The
+package's Fast DDS discovery profile is used unless FASTRTPS_DEFAULT_PROFILES_FILE is set.
+"""
+import os
+
+import yaml
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+PACKAGE = "svm_friction_ros"
+CONFIG_FILES = {"1": "system1_lugre.yaml", "2": "system2_stribeck.yaml"}
+FASTDDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
+REALTIME_PRIORITY = 50
+ARGUMENTS = (
+    ("system", "1", ["1", "2"], "1: LuGre friction, paper Table 1; 2: set-valued Stribeck, Table 2"),
+    ("model", "", None, "SVR model file (trainer_node output): the controller compensates friction "
+                        "with it (compensation:=svm); '' = PD alone"),
+    ("record", "false", ["true", "false"], "also run recorder_node, writing an MCAP bag"),
+    ("bag", "", None, "record:=true: bag folder to create ('' = rosbag2_<date>-<time> here)"),
+    ("clock_mode", "paced", ["paced", "realtime"],
+     "paced: the plant waits for every command and never runs ahead of wall clock x "
+     "real_time_factor; realtime: wall-clock 1 kHz deadlines, stale commands held"),
+    ("real_time_factor", "1.0", None, "paced: sample time per wall time, at most (0 = as fast as "
+                                      "the loop answers)"),
+    ("namespace", "", None, "namespace of the nodes (the loop topics are absolute: /servo/..., "
+                            "/controller/...)"),
+)
+
+
+def node_section(config: dict, node: str) -> dict:
+    """The `ros__parameters` of one node in a parameter file."""
+    return dict(config.get(node, {}).get("ros__parameters", {}))
+
+
+def loop_nodes(context):
+    arg = {name: LaunchConfiguration(name).perform(context) for name, *_ in ARGUMENTS}
+    share = get_package_share_directory(PACKAGE)
+    with open(os.path.join(share, "config", CONFIG_FILES[arg["system"]])) as file:
+        config = yaml.safe_load(file)
+    record = arg["record"].lower() == "true"
+    paced = arg["clock_mode"] == "paced"
+    try:
+        real_time_factor = float(arg["real_time_factor"])
+    except ValueError:
+        raise ValueError(f"real_time_factor must be a number; got {arg['real_time_factor']!r}") from None
+    priority = 0 if paced else REALTIME_PRIORITY
+
+    plant = node_section(config, "plant_node")
+    plant.update(clock_mode=arg["clock_mode"], real_time_factor=real_time_factor,
+                 realtime_priority=priority)
+    if record:
+        plant["start_gate_node"] = "recorder"   # sample 0 only once the recorder subscribes
+    controller = node_section(config, "controller_node")
+    controller["realtime_priority"] = priority
+    if paced:
+        controller["use_sim_time"] = True
+    if arg["model"]:
+        controller.update(compensation="svm", model_path=os.path.abspath(arg["model"]))
+
+    namespace = arg["namespace"]
+    nodes = [Node(package=PACKAGE, executable="plant_node", name="plant_node", namespace=namespace,
+                  parameters=[plant], output="screen"),
+             Node(package=PACKAGE, executable="controller_node", name="controller_node",
+                  namespace=namespace, parameters=[controller], output="screen")]
+    if record:
+        recorder = {"output": os.path.abspath(arg["bag"])} if arg["bag"] else {}
+        nodes.insert(0, Node(package=PACKAGE, executable="recorder_node", name="recorder",
+                             namespace=namespace, parameters=[recorder], output="screen"))
+    return nodes
+
+
+def generate_launch_description():
+    actions = [DeclareLaunchArgument(name, default_value=default, choices=choices, description=text)
+               for name, default, choices, text in ARGUMENTS]
+    if not os.environ.get(FASTDDS_PROFILE_VARIABLE):
+        profile = os.path.join(get_package_share_directory(PACKAGE), "config", "fastdds_discovery.xml")
+        actions.append(SetEnvironmentVariable(FASTDDS_PROFILE_VARIABLE, profile))
+    return LaunchDescription([*actions, OpaqueFunction(function=loop_nodes)])
