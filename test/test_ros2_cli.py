@@ -1,0 +1,208 @@
+"""What the README tells a ROS user, done as the user does it after `colcon build`: the real
+`ros2 run`, `ros2 param get/set`, `ros2 topic hz`, `ros2 node list` and `ros2 launch`, as real
+processes in the environment of `source install/setup.bash` (test/ros2_cli.py), each test on a
+domain of its own with LOCALHOST discovery."""
+import json
+from contextlib import contextmanager
+
+import numpy as np
+import pytest
+import yaml
+from sensor_msgs.msg import JointState
+
+from ros2_cli import PACKAGE, Ros2Graph, colcon_install  # noqa: F401 (colcon_install: a fixture)
+from ros_harness import RosProbe
+from svm_friction_ros.control import PDSVMController
+from svm_friction_ros.friction import friction_from_parameters
+from svm_friction_ros.plant import ServoPlant
+from svm_friction_ros.reference import SineReference
+from svm_friction_ros.simulation import simulate
+from svm_friction_ros.svr import SplineSVR
+from test_nodes import by_stamp, law_holds
+
+CONFIG_FILES = {1: "system1_lugre.yaml", 2: "system2_stribeck.yaml"}
+SYSTEM_NAMES = {1: "lugre", 2: "stribeck"}
+LAUNCH_FILE = "servo_loop.launch.py"
+STARTUP = 30.0       # `ros2` + numpy, scipy and rclpy imports on a shared, loaded 2-core machine
+DURATION = 10.0      # sample time of the tracking runs [s]
+PROBE_DEPTH = 30_000  # 30 s of a 1 kHz topic: a probe behind the loop gets samples late, not lost
+
+
+@pytest.fixture
+def ros2_graph(colcon_install, tmp_path):
+    graph = Ros2Graph(colcon_install, tmp_path, daemon=True)
+    yield graph
+    graph.close()
+
+
+@pytest.fixture
+def ros2_probe(ros2_graph):
+    probe = RosProbe(ros2_graph, "cli_test_probe")
+    yield probe
+    probe.close()
+
+
+@contextmanager
+def listening(probe, depth=PROBE_DEPTH, **topics):
+    """The probe keeps the JointState messages of each topic (name=topic) while inside; the
+    subscriptions go at the end, so a probe that no longer spins has no backlog of a 1 kHz
+    loop to work through when it spins again."""
+    received = {name: [] for name in topics}
+    subscriptions = [probe.node.create_subscription(JointState, topic, received[name].append, depth)
+                     for name, topic in topics.items()]
+    try:
+        yield received
+    finally:
+        for subscription in subscriptions:
+            probe.node.destroy_subscription(subscription)
+
+
+def flattened(parameters: dict, prefix: str = "") -> dict:
+    """{'friction': {'sigma0': 260.0}} → {'friction.sigma0': 260.0}, as the node names them."""
+    flat = {}
+    for name, value in parameters.items():
+        if isinstance(value, dict):
+            flat.update(flattened(value, f"{prefix}{name}."))
+        else:
+            flat[f"{prefix}{name}"] = value
+    return flat
+
+
+def offline_rms_position_error(params_file, duration: float) -> float:
+    """RMS position error of `simulation.simulate` for the configuration of a parameter file."""
+    config = yaml.safe_load(params_file.read_text())
+    plant, controller = (config[node]["ros__parameters"] for node in ("plant_node", "controller_node"))
+    reference = controller["reference"]
+    assert reference["type"] == "sine" and controller["compensation"] == "none"
+    trajectory = simulate(
+        ServoPlant(plant["mass"], friction_from_parameters(plant["system"], plant["friction"]),
+                   sample_period=plant["sample_period"]),
+        PDSVMController(controller["kp"], controller["kd"],
+                        SineReference(reference["amplitude"], reference["frequency"], reference["offset"])),
+        duration)
+    return float(np.sqrt(np.mean(trajectory.position_error ** 2)))
+
+
+# --- ros2 run: the README's command lines --------------------------------------------------------
+
+@pytest.mark.parametrize("system", [1, 2])
+def test_ros2_run_loop_tracks_as_the_offline_simulation(colcon_install, ros2_graph, tmp_path, system):
+    """`ros2 run … --ros-args --params-file <share>/config/<system>.yaml` for both nodes (plus the
+    plant's `duration` and both report files): over 10 s of sample time the controller's RMS
+    position error is within 5 % of the offline simulation of the same file."""
+    params = colcon_install.config(CONFIG_FILES[system])
+    reports = {node: tmp_path / f"{node}.json" for node in ("plant_node", "controller_node")}
+    controller = ros2_graph.run("controller_node", "--params-file", params,
+                                "-p", f"report_file:={reports['controller_node']}")
+    plant = ros2_graph.run("plant_node", "--params-file", params, "-p", f"duration:={DURATION}",
+                           "-p", f"report_file:={reports['plant_node']}")
+    # paced: never faster than real time, slower when the machine is loaded
+    assert plant.wait(STARTUP + 10 * DURATION) == 0, plant.output()
+    assert controller.stop() == 0, controller.output()
+
+    plant_report = json.loads(reports["plant_node"].read_text())
+    controller_report = json.loads(reports["controller_node"].read_text())
+    samples = round(DURATION / 1e-3)
+    assert plant_report["samples_integrated"] == samples, plant_report
+    assert plant_report["command_timeouts"] == 0, plant_report      # every sample had its command
+    assert controller_report["commands_published"] >= samples, controller_report
+    offline = offline_rms_position_error(params, DURATION)
+    assert controller_report["rms_position_error"] == pytest.approx(offline, rel=0.05), \
+        (controller_report, offline)
+
+
+@pytest.fixture(scope="module")
+def running_loop(colcon_install, tmp_path_factory):
+    """System 1 started with the README's two `ros2 run` lines, and a probe on its domain."""
+    graph = Ros2Graph(colcon_install, tmp_path_factory.mktemp("ros2_run_loop"), daemon=True)
+    probe = RosProbe(graph, "cli_loop_probe")
+    try:
+        params = colcon_install.config(CONFIG_FILES[1])
+        graph.run("plant_node", "--params-file", params)
+        graph.run("controller_node", "--params-file", params)
+        with listening(probe, command="/servo/command") as topics:
+            probe.spin_until(lambda: len(topics["command"]) > 200, STARTUP, "commands flowing")
+        yield graph, probe
+    finally:
+        probe.close()
+        graph.close()
+
+
+def test_ros2_node_list_shows_the_loop_nodes(running_loop):
+    graph, _ = running_loop
+    assert {"/plant_node", "/controller_node"} <= set(graph.node_list({"/plant_node", "/controller_node"}))
+
+
+def test_ros2_param_get_answers_the_values_of_the_parameter_file(running_loop):
+    graph, _ = running_loop
+    assert graph.param_get("/plant_node", "system") == "lugre"
+    assert graph.param_get("/plant_node", "clock_mode") == "paced"
+    assert graph.param_get("/controller_node", "kd") == "1.0"
+
+
+def test_ros2_topic_hz_prints_a_rate(running_loop):
+    graph, _ = running_loop
+    assert graph.topic_hz("/servo/state") > 0.0     # a number only: the machine is shared and noisy
+
+
+def test_ros2_param_set_kp_changes_the_commands_as_the_law_says(running_loop):
+    """u = −kp·e − kd·ė before and after `ros2 param set /controller_node kp 8.0`, checked on
+    /servo/command against /controller/error of the same stamps."""
+    graph, probe = running_loop
+    with listening(probe, command="/servo/command", error="/controller/error") as topics:
+        probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 5.0, 1.0) > 50, STARTUP,
+                         "u = −5e − ė", interval=0.2)
+        assert "Set parameter successful" in graph.param_set("/controller_node", "kp", 8.0)
+        changed_at = max(by_stamp(topics["command"]))
+        probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 8.0, 1.0, changed_at) > 50,
+                         STARTUP, "u = −8e − ė after the change", interval=0.2)
+    assert graph.param_get("/controller_node", "kp") == "8.0"
+
+
+# --- ros2 launch ------------------------------------------------------------------------------
+
+def test_ros2_launch_runs_the_loop_and_records_a_bag_from_sample_0(ros2_graph, ros2_probe, tmp_path):
+    from svm_friction_ros.bag import BagReader, read_joint_states
+
+    bag = tmp_path / "run1"
+    launch = ros2_graph.launch(LAUNCH_FILE, system=2, record="true", bag=bag)
+    with listening(ros2_probe, command="/servo/command") as topics:
+        ros2_probe.spin_until(lambda: len(topics["command"]) > 200, STARTUP, "commands flowing")
+    assert ros2_graph.param_get("/controller_node", "kp") == "5.0"
+    assert ros2_graph.param_get("/plant_node", "system") == "stribeck"
+    assert launch.alive(), launch.output()
+    assert launch.stop() == 0, launch.output()
+
+    assert (bag / "metadata.yaml").is_file(), launch.output()
+    assert list(bag.glob("*.mcap")), list(bag.iterdir())
+    with BagReader(bag) as reader:
+        reader.verify()
+        states = read_joint_states(reader, "/servo/state")
+    samples = list((states.stamp * 1000).round().astype(int))
+    assert samples[0] == 0 and samples == list(range(len(samples)))    # gated: from sample 0 on
+    assert len(samples) > 200
+
+
+def test_ros2_launch_arguments_reach_the_nodes_in_a_namespace(colcon_install, ros2_graph, ros2_probe,
+                                                              tmp_path):
+    """namespace, model and real_time_factor: the namespaced nodes hold every value of their
+    system's parameter file (`ros2 param dump`), the launch arguments on top, and the
+    controller compensates friction with the model while the loop runs."""
+    velocity = np.linspace(-1.0, 1.0, 41)
+    model = SplineSVR(C=10.0, epsilon=1e-3).fit(velocity, 0.3 * np.tanh(20 * velocity) + 0.02 * velocity)
+    model_path = model.save(tmp_path / "model.json")
+    ros2_graph.launch(LAUNCH_FILE, system=2, namespace="rig", model=model_path, real_time_factor=0.5)
+    with listening(ros2_probe, command="/servo/command", estimate="/controller/friction_estimate") as topics:
+        ros2_probe.spin_until(lambda: len(topics["command"]) > 200 and len(topics["estimate"]) > 200,
+                              STARTUP, "commands and friction estimates flowing")
+    assert any(m.effort[0] != 0.0 for m in topics["estimate"])          # f̂ of the model, not none
+    ros2_graph.node_list({"/rig/plant_node", "/rig/controller_node"})
+
+    config = yaml.safe_load(colcon_install.config(CONFIG_FILES[2]).read_text())
+    expected = {"plant_node": {**flattened(config["plant_node"]["ros__parameters"]),
+                               "real_time_factor": 0.5},
+                "controller_node": {**flattened(config["controller_node"]["ros__parameters"]),
+                                    "compensation": "svm", "model_path": str(model_path)}}
+    for node, values in expected.items():
+        dumped = flattened(ros2_graph.param_dump(f"/rig/{node}"))
+        assert {name: dumped.get(name) for name in values} == values, node
