@@ -14,7 +14,8 @@ terminal's Ctrl-C does: `ros2 run` does not forward SIGINT to the node it starte
 nodes already and only escalates to SIGTERM after 5 s).
 
 The one-shot verbs use a `ros2 daemon` of the graph's own domain when the graph is made with
-`daemon=True` (started before the nodes, stopped by `close()`), otherwise `--no-daemon`. Measured
+`daemon=True` (started in the background with the graph, so it comes up while the nodes start;
+stopped by `close()`), otherwise `--no-daemon`. Measured
 here with plant and controller running (paced, 1 kHz) on the loaded 2-core machine: `ros2 node
 list --no-daemon` listed both nodes in 5 of 10 runs (6 of 10 with `--spin-time 3`; a fresh
 participant learns the node names from ros_discovery_info, which can take a writer heartbeat
@@ -34,6 +35,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from ros_harness import BIN, REPO, NodeProcess, RosGraph, free_domain_id, isolated_ros_env, wait_for
 from svm_friction_ros.launch import FASTDDS_PROFILE_VARIABLE
@@ -168,18 +170,36 @@ class Ros2Graph(RosGraph):
         self.log_dir = Path(log_dir)
         self.env["ROS_LOG_DIR"] = str(self.log_dir / "ros_log")   # not ~/.ros/log
         self.nodes: list[NodeProcess] = []
-        self.daemon = daemon
         self._daemon_flag = [] if daemon else ["--no-daemon"]
+        self._daemon_start = None
         if daemon:
-            started = self.verb("daemon", "start")
-            assert started.returncode == 0, started.stdout + started.stderr
+            # in the background (it takes ~3 s here): it comes up while the nodes start
+            self._daemon_log = open(self.log_dir / "ros2-daemon-start.log", "wb")
+            self._daemon_start = subprocess.Popen(
+                [str(ROS2), "daemon", "start"], env=self.env, stdout=self._daemon_log,
+                stderr=subprocess.STDOUT, start_new_session=True)
+
+    def _wait_for_daemon(self) -> None:
+        if self._daemon_start is not None and self._daemon_start.returncode is None:
+            try:
+                returncode = self._daemon_start.wait(VERB_TIMEOUT)
+            except subprocess.TimeoutExpired:
+                os.killpg(self._daemon_start.pid, signal.SIGKILL)
+                returncode = self._daemon_start.wait(5)
+            self._daemon_log.close()
+            output = (self.log_dir / "ros2-daemon-start.log").read_text(errors="replace")
+            assert returncode == 0, f"`ros2 daemon start` exited {returncode}:\n{output}"
 
     def close(self) -> None:
         try:
             super().close()
         finally:
-            if self.daemon:
-                self.verb("daemon", "stop")
+            if self._daemon_start is not None:
+                try:
+                    self._wait_for_daemon()
+                finally:
+                    stopped = self.verb("daemon", "stop")
+                    assert stopped.returncode == 0, stopped.stdout + stopped.stderr
 
     # --- long-running commands -----------------------------------------------------------------
 
@@ -213,6 +233,7 @@ class Ros2Graph(RosGraph):
     def until(self, args, accept, timeout: float, what: str):
         """Run `ros2 <args>` again until `accept(result)` is truthy; its value, or TimeoutError
         with the last attempt's output."""
+        self._wait_for_daemon()
         deadline = time.monotonic() + timeout
         while True:
             result = self.verb(*args, timeout=min(VERB_TIMEOUT, max(deadline - time.monotonic(), 5.0)))
@@ -244,6 +265,14 @@ class Ros2Graph(RosGraph):
         return self.until(["param", "set", *self._daemon_flag, node, name, str(value), "--timeout", "5"],
                           lambda r: "Set parameter successful" in r.stdout and r.stdout, timeout,
                           f"`ros2 param set {node} {name} {value}`")
+
+    def param_dump(self, node: str, timeout: float = 30.0) -> dict:
+        """`ros2 param dump <node>` → the node's parameters, nested as in a parameter file."""
+        def parameters(result):
+            dump = yaml.safe_load(result.stdout) if result.stdout.strip() else None
+            return isinstance(dump, dict) and dump.get(node, {}).get("ros__parameters")
+        return self.until(["param", "dump", *self._daemon_flag, node, "--timeout", "5"], parameters,
+                          timeout, f"`ros2 param dump {node}`")
 
     def topic_hz(self, topic: str, timeout: float = 30.0) -> float:
         """`ros2 topic hz <topic>` until it prints its first 'average rate:' line; that rate."""
