@@ -32,6 +32,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -259,6 +260,13 @@ class Ros2Graph(RosGraph):
             return match and match.group(1)
         return self.until(["param", "get", *self._daemon_flag, node, name, "--timeout", "5"], value, timeout,
                           f"`ros2 param get {node} {name}`")
+
+    def concurrently(self, *calls):
+        """Several one-shot verbs at once, e.g. `concurrently(lambda: g.param_get(...), ...)`: each
+        is its own process that mostly waits (its node's discovery, the service), so on a loaded
+        machine two `ros2 param get` take about as long as one. Their results, in order."""
+        with ThreadPoolExecutor(len(calls)) as pool:
+            return [future.result() for future in [pool.submit(call) for call in calls]]
 
     def param_set(self, node: str, name: str, value, timeout: float = 30.0) -> str:
         """`ros2 param set <node> <name> <value>`; its output (raises unless it succeeded)."""

@@ -8,6 +8,7 @@ from contextlib import contextmanager
 import numpy as np
 import pytest
 import yaml
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from ros2_cli import PACKAGE, Ros2Graph, colcon_install  # noqa: F401 (colcon_install: a fixture)
@@ -43,12 +44,12 @@ def ros2_probe(ros2_graph):
 
 
 @contextmanager
-def listening(probe, depth=PROBE_DEPTH, **topics):
+def listening(probe, qos=PROBE_DEPTH, **topics):
     """The probe keeps the JointState messages of each topic (name=topic) while inside; the
     subscriptions go at the end, so a probe that no longer spins has no backlog of a 1 kHz
     loop to work through when it spins again."""
     received = {name: [] for name in topics}
-    subscriptions = [probe.node.create_subscription(JointState, topic, received[name].append, depth)
+    subscriptions = [probe.node.create_subscription(JointState, topic, received[name].append, qos)
                      for name, topic in topics.items()]
     try:
         yield received
@@ -135,9 +136,9 @@ def test_ros2_node_list_shows_the_loop_nodes(running_loop):
 
 def test_ros2_param_get_answers_the_values_of_the_parameter_file(running_loop):
     graph, _ = running_loop
-    assert graph.param_get("/plant_node", "system") == "lugre"
-    assert graph.param_get("/plant_node", "clock_mode") == "paced"
-    assert graph.param_get("/controller_node", "kd") == "1.0"
+    assert graph.concurrently(lambda: graph.param_get("/plant_node", "system"),
+                              lambda: graph.param_get("/plant_node", "clock_mode"),
+                              lambda: graph.param_get("/controller_node", "kd")) == ["lugre", "paced", "1.0"]
 
 
 def test_ros2_topic_hz_prints_a_rate(running_loop):
@@ -149,7 +150,10 @@ def test_ros2_param_set_kp_changes_the_commands_as_the_law_says(running_loop):
     """u = −kp·e − kd·ė before and after `ros2 param set /controller_node kp 8.0`, checked on
     /servo/command against /controller/error of the same stamps."""
     graph, probe = running_loop
-    with listening(probe, command="/servo/command", error="/controller/error") as topics:
+    # best effort and 1 s deep: a probe starved by a loaded machine then sees the newest samples
+    # of both topics, instead of a growing backlog of the old ones (seen: > 30 s behind)
+    recent = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+    with listening(probe, recent, command="/servo/command", error="/controller/error") as topics:
         probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 5.0, 1.0) > 50, STARTUP,
                          "u = −5e − ė", interval=0.2)
         assert "Set parameter successful" in graph.param_set("/controller_node", "kp", 8.0)
@@ -168,8 +172,10 @@ def test_ros2_launch_runs_the_loop_and_records_a_bag_from_sample_0(ros2_graph, r
     launch = ros2_graph.launch(LAUNCH_FILE, system=2, record="true", bag=bag)
     with listening(ros2_probe, command="/servo/command") as topics:
         ros2_probe.spin_until(lambda: len(topics["command"]) > 200, STARTUP, "commands flowing")
-    assert ros2_graph.param_get("/controller_node", "kp") == "5.0"
-    assert ros2_graph.param_get("/plant_node", "system") == "stribeck"
+    assert ros2_graph.concurrently(lambda: ros2_graph.param_get("/controller_node", "kp"),
+                                   lambda: ros2_graph.param_get("/plant_node", "system"),
+                                   lambda: ros2_graph.param_get("/plant_node", "start_gate_node")) \
+        == ["5.0", "stribeck", "recorder"]
     assert launch.alive(), launch.output()
     assert launch.stop() == 0, launch.output()
 
@@ -196,13 +202,17 @@ def test_ros2_launch_arguments_reach_the_nodes_in_a_namespace(colcon_install, ro
         ros2_probe.spin_until(lambda: len(topics["command"]) > 200 and len(topics["estimate"]) > 200,
                               STARTUP, "commands and friction estimates flowing")
     assert any(m.effort[0] != 0.0 for m in topics["estimate"])          # f̂ of the model, not none
-    ros2_graph.node_list({"/rig/plant_node", "/rig/controller_node"})
+    names = ("plant_node", "controller_node")
+    listed, *dumps = ros2_graph.concurrently(
+        lambda: ros2_graph.node_list({f"/rig/{node}" for node in names}),
+        *(lambda node=node: ros2_graph.param_dump(f"/rig/{node}") for node in names))
+    assert {"/rig/plant_node", "/rig/controller_node"} <= set(listed)
 
     config = yaml.safe_load(colcon_install.config(CONFIG_FILES[2]).read_text())
     expected = {"plant_node": {**flattened(config["plant_node"]["ros__parameters"]),
                                "real_time_factor": 0.5},
                 "controller_node": {**flattened(config["controller_node"]["ros__parameters"]),
                                     "compensation": "svm", "model_path": str(model_path)}}
-    for node, values in expected.items():
-        dumped = flattened(ros2_graph.param_dump(f"/rig/{node}"))
-        assert {name: dumped.get(name) for name in values} == values, node
+    for node, dump in zip(names, dumps):
+        dumped = flattened(dump)
+        assert {name: dumped.get(name) for name in expected[node]} == expected[node], node
