@@ -241,9 +241,9 @@ def test_recorder_refuses_a_bag_folder_in_proc(ros_graph):
 
 def test_a_runaway_loop_stops_the_plant_with_one_error_and_the_controller_notices(ros_graph, ros_probe):
     """kd above 2m/T with the sampled-loop check switched off (nominal_mass 0): the emulated
-    servo's velocity grows ×1.2 per sample until the friction ODE is too stiff to integrate. The
-    plant stops like a drive tripping on over-speed — one error line, exit status 1, no
-    traceback — and the controller reports the state stale."""
+    servo's velocity grows ×1.2 per sample. The drive trips on over-speed
+    (hardware.velocity_limit) within the first second of sample time — one error line, exit
+    status 1, no traceback — and the controller reports the state stale."""
     diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
     controller = ros_graph.start("controller_node", SYSTEM1, params={
         "use_sim_time": True, "nominal_mass": 0.0, "kd": 5.0})
@@ -251,7 +251,11 @@ def test_a_runaway_loop_stops_the_plant_with_one_error_and_the_controller_notice
     wait_for(lambda: not plant.alive(), STARTUP, what="the plant to stop")
     assert plant.proc.returncode == 1
     output = plant.output()
-    assert "ran away" in output and "Traceback" not in output, output
+    assert "ran away" in output and "over-speed" in output and "Traceback" not in output, output
+    errors = [line for line in output.splitlines() if "[ERROR]" in line]
+    assert len(errors) == 1, errors
+    tripped_at = int(re.search(r"ran away at sample (\d+)", errors[0]).group(1))
+    assert tripped_at < 1000, errors[0]
     ros_probe.spin_until(lambda: any(s.name.startswith("controller_node") and s.message.startswith("stale")
                                      for a in diagnostics[-3:] for s in a.status), 10.0,
                          "the controller reporting stale state")

@@ -25,6 +25,12 @@ STARTUP = 30.0   # node processes import numpy, scipy and rclpy on a shared, loa
 # the probe's reader queue for 1 kHz topics: 30 s of samples, so that a probe behind the loop
 # receives them late but never has the oldest overwritten (KEEP_LAST drops from the front)
 PROBE_DEPTH = 30_000
+# Realtime on a shared 2-core machine at normal scheduling: the paper's kp = 5, kd = 1 tolerate two
+# samples of command delay, and a loop that diverges now trips the drive. These gains keep the
+# sampled loop stable up to 20 samples late (stability.sampled_loop_spectral_radius < 1), so the
+# realtime tests test the plant's clock and watchdog, not the machine's timing.
+PAPER_GAINS = {"kp": 5.0, "kd": 1.0}
+DELAY_TOLERANT_GAINS = {"kp": 1.0, "kd": 0.1}
 
 
 def by_stamp(messages) -> dict:
@@ -43,33 +49,35 @@ def law_holds(commands, errors, kp, kd, after_ns=-1) -> int:
     return matched
 
 
-def start_loop(ros_graph, ros_probe, plant_params):
-    """Plant and controller of system 1, with the probe listening to the loop."""
+def start_loop(ros_graph, ros_probe, plant_params, gains=PAPER_GAINS):
+    """Plant and controller of system 1, with the probe listening to the loop; returns the
+    processes, the topics' message lists and the controller's gains."""
     topics = {name: ros_probe.collect(JointState, topic, PROBE_DEPTH) for name, topic in
               (("state", "/servo/state"), ("command", "/servo/command"), ("error", "/controller/error"))}
     topics["diagnostics"] = ros_probe.collect(DiagnosticArray, "/diagnostics")
-    nodes = {"controller": ros_graph.start("controller_node", SYSTEM1),
+    nodes = {"controller": ros_graph.start("controller_node", SYSTEM1, params=gains),
              "plant": ros_graph.start("plant_node", SYSTEM1, params=plant_params)}
     # the probe, a participant that exists before the nodes, often learns of the plant ~3.5 s
     # late (bench/bench_discovery.py), long after the loop runs: wait until it receives every
     # loop stream, not only until the loop runs
     ros_probe.spin_until(lambda: len(topics["command"]) > 200 and topics["state"] and topics["error"],
                          STARTUP, "commands flowing and the probe receiving every loop topic")
-    return nodes, topics
+    return nodes, topics, gains
 
 
 @pytest.fixture
 def realtime_loop(ros_graph, ros_probe):
-    return start_loop(ros_graph, ros_probe, {"clock_mode": "realtime"})
+    return start_loop(ros_graph, ros_probe, {"clock_mode": "realtime"}, DELAY_TOLERANT_GAINS)
 
 
 @pytest.fixture(params=["paced", "realtime"])
 def any_loop(request, ros_graph, ros_probe):
-    return start_loop(ros_graph, ros_probe, {"clock_mode": request.param})
+    gains = PAPER_GAINS if request.param == "paced" else DELAY_TOLERANT_GAINS
+    return start_loop(ros_graph, ros_probe, {"clock_mode": request.param}, gains)
 
 
 def test_state_and_command_flow(any_loop, ros_probe):
-    nodes, topics = any_loop
+    nodes, topics, _ = any_loop
     ros_probe.spin_until(lambda: latest_status(topics["diagnostics"], "plant_node"), 5.0, "plant diagnostics")
     # the probe falls behind three 1 kHz topics at different paces: wait until the commands it has
     # taken reach the states it has kept
@@ -92,15 +100,16 @@ def test_state_and_command_flow(any_loop, ros_probe):
 
 
 def test_kp_change_at_runtime_changes_the_torque_as_the_law_says(any_loop, ros_probe):
-    _, topics = any_loop
-    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 5.0, 1.0) > 50, 10.0,
-                         "u = −5e − ė")
-    results = ros_probe.set_parameters("controller_node", {"kp": 12.0})
+    _, topics, gains = any_loop
+    kp, kd = gains["kp"], gains["kd"]
+    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], kp, kd) > 50, 10.0,
+                         f"u = −{kp}e − {kd}ė")
+    results = ros_probe.set_parameters("controller_node", {"kp": 2 * kp})
     assert results[0].successful, results[0].reason
     changed_at = max(by_stamp(topics["command"]))
-    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 12.0, 1.0, changed_at) > 50,
-                         10.0, "u = −12e − ė after the change")
-    assert ros_probe.get_parameters("controller_node", ["kp"])["kp"] == 12.0
+    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 2 * kp, kd, changed_at) > 50,
+                         10.0, f"u = −{2 * kp}e − {kd}ė after the change")
+    assert ros_probe.get_parameters("controller_node", ["kp"])["kp"] == 2 * kp
 
 
 @pytest.mark.parametrize("values, words", [
@@ -189,7 +198,7 @@ def test_paced_run_equals_the_offline_simulation_at_every_sample(ros_graph, ros_
 
 def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes(
         ros_graph, ros_probe, realtime_loop):
-    nodes, topics = realtime_loop
+    nodes, topics, gains = realtime_loop
     # from the file the plant was started with, not from its parameter service: around a
     # subscriber's SIGKILL that service took seconds to answer (twice over 10 s in CI rehearsals)
     watchdog = yaml.safe_load(SYSTEM1.read_text())["plant_node"]["ros__parameters"]["watchdog_timeout"]
@@ -213,8 +222,9 @@ def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes
                          == DiagnosticStatus.ERROR, 5.0, "watchdog error in /diagnostics")
 
     restarted_at = max(by_stamp(topics["state"]))
-    ros_graph.start("controller_node", SYSTEM1)
-    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 5.0, 1.0, restarted_at) > 100,
+    ros_graph.start("controller_node", SYSTEM1, params=gains)
+    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], gains["kp"], gains["kd"],
+                                           restarted_at) > 100,
                          STARTUP, "a restarted controller tracking")
     ros_probe.spin_until(lambda: [s for s in by_stamp(topics["state"]).items()
                                   if s[0] > restarted_at + 200_000_000 and s[1].effort[0] != 0.0],
@@ -230,7 +240,7 @@ def test_paced_plant_applies_zero_torque_after_the_command_timeout_and_control_r
         ros_graph, ros_probe):
     """A controller that stops answering: each sample then waits command_timeout and runs with
     zero torque; the plant keeps answering its services; a restarted controller takes over."""
-    nodes, topics = start_loop(ros_graph, ros_probe, {"command_timeout": 0.2})
+    nodes, topics, _ = start_loop(ros_graph, ros_probe, {"command_timeout": 0.2})
     nodes["controller"].stop(signal.SIGKILL)
     killed_at = max(by_stamp(topics["command"]))
 
@@ -254,13 +264,19 @@ def test_paced_plant_applies_zero_torque_after_the_command_timeout_and_control_r
 
 def test_plant_killed_controller_reports_stale_state_and_stops_publishing(
         ros_graph, ros_probe, realtime_loop):
-    nodes, topics = realtime_loop
+    nodes, topics, _ = realtime_loop
     nodes["plant"].stop(signal.SIGKILL)
-    ros_probe.spin_until(lambda: (latest_status(topics["diagnostics"], "controller_node") or [0, ""])[1]
-                         .startswith("stale"), 5.0, "controller reporting stale state")
-    count = len(topics["command"])
-    ros_probe.spin_for(1.0)
-    assert len(topics["command"]) == count, "the controller kept publishing without a plant"
+    def stale_status():
+        status = latest_status(topics["diagnostics"], "controller_node")
+        return status if status and status[1].startswith("stale") else None
+    first = ros_probe.spin_until(stale_status, 5.0, "controller reporting stale state")
+    # its own count, not the probe's (which may still be taking a backlog of earlier commands):
+    # two diagnostics later, a second apart, the controller has published nothing more
+    seen = len(topics["diagnostics"])
+    ros_probe.spin_until(lambda: sum(s.name.startswith("controller_node") for a in topics["diagnostics"][seen:]
+                                     for s in a.status) >= 2, 10.0, "two more controller diagnostics")
+    assert stale_status()[2]["commands_published"] == first[2]["commands_published"], \
+        "the controller kept publishing without a plant"
     assert nodes["controller"].alive()
     assert "plant gone" in nodes["controller"].output()
 

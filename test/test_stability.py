@@ -9,7 +9,7 @@ from scipy.linalg import expm
 
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import LuGreFriction
-from svm_friction_ros.plant import ServoPlant
+from svm_friction_ros.plant import PlantTripped, ServoPlant
 from svm_friction_ros.reference import SineReference
 from svm_friction_ros.simulation import simulate
 from svm_friction_ros.stability import sampled_loop_spectral_radius, stability_report
@@ -136,13 +136,20 @@ def test_a_delayed_command_lowers_the_kd_limit():
 @pytest.mark.parametrize("kd, diverges", [(0.9 * 2 * M / T, False), (1.1 * 2 * M / T, True)])
 def test_emulated_lugre_plant_diverges_exactly_where_the_radius_says(kd, diverges):
     """The emulated plant with Table 1 friction under PD, sine reference, 60 ms: the tracking
-    error stays small below the limit and grows by orders of magnitude above it (friction does
-    not save it)."""
+    error stays small below the limit; above it the velocity grows until the drive trips on
+    over-speed (50 rad/s, forty times the paper's fastest motion) — friction does not save it."""
     assert (sampled_loop_spectral_radius(M, 5.0, kd, T) >= 1.0) == diverges
-    run = simulate(ServoPlant(M, LuGreFriction.table1()),
-                   PDSVMController(5.0, kd, SineReference(1.0, 1.0, 0.0)), 0.06)
+    plant = ServoPlant(M, LuGreFriction.table1())
+    controller = PDSVMController(5.0, kd, SineReference(1.0, 1.0, 0.0))
+    if diverges:
+        with pytest.raises(PlantTripped, match="over-speed"):
+            simulate(plant, controller, 0.06)
+        assert plant.sample_index < 60
+        return
+    run = simulate(plant, controller, 0.06)
     error = np.abs(run.position - run.reference_position)
-    assert (np.max(error[-10:]) > 1e3 * np.max(error[:10])) == diverges, (error[:10], error[-10:])
+    assert np.max(error[-10:]) < 1e3 * np.max(error[:10]), (error[:10], error[-10:])
+    assert np.max(np.abs(run.velocity)) < 2.0
 
 
 def test_sampled_loop_refuses_bad_arguments():
