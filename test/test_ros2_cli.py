@@ -166,6 +166,9 @@ def test_ros2_param_set_kp_changes_the_commands_as_the_law_says(running_loop):
 # --- ros2 launch ------------------------------------------------------------------------------
 
 def test_ros2_launch_runs_the_loop_and_records_a_bag_from_sample_0(ros2_graph, ros2_probe, tmp_path):
+    """`ros2 launch svm_friction_ros servo_loop.launch.py system:=2 record:=true bag:=<dir>`:
+    commands flow, the nodes answer `ros2 param get`, and after Ctrl-C (SIGINT to the group) the
+    bag folder holds metadata.yaml and an .mcap whose /servo/state starts at sample 0."""
     from svm_friction_ros.bag import BagReader, read_joint_states
 
     bag = tmp_path / "run1"
