@@ -201,30 +201,56 @@ def test_bad_commands_are_applied_as_zero_torque_counted_and_logged_throttled(tm
         publisher = probe.node.create_publisher(JointState, "/servo/command", RELIABLE)
         probe.spin_until(lambda: publisher.get_subscription_count() > 0 and states, STARTUP, "plant up")
 
-        def answer(effort, seconds, pace=0.001):
-            """Answer the newest state with `effort` every `pace` seconds for `seconds`."""
-            sent, end = 0, time.monotonic() + seconds
-            while time.monotonic() < end:
-                msg = JointState(name=["servo"], effort=list(effort(sent)))
-                msg.header.stamp = states[-1].header.stamp
-                publisher.publish(msg)
-                sent += 1
-                probe.spin_for(pace)
-            return sent, stamp_ns(states[-1])
+        def answer(effort, samples, every=1):
+            """Answer the newest state with `effort` at most once every `every` plant samples
+            and every `every` ms, until `samples` more of the plant's states have come. Paced by
+            the plant's samples, not by wall time alone: on a loaded machine the realtime plant
+            falls far short of 1 kHz (measured: 250-600 Hz with other suites running); commands
+            at a wall-clock pace then overflow its keep-last-10 command queue, and a stretch of
+            wall time holds too few samples. (The ms bound keeps a probe that works off a
+            backlog of states from sending a burst.)"""
+            sent, newest = 0, stamp_ns(states[-1])
+            end, next_sample, next_time = newest + samples * 1_000_000, newest, 0.0
+            deadline = time.monotonic() + 60.0
+            while newest < end:
+                now = time.monotonic()
+                if now > deadline:
+                    raise TimeoutError(f"no {samples} plant samples within 60 s")
+                if newest >= next_sample and now >= next_time:
+                    msg = JointState(name=["servo"], effort=list(effort(sent)))
+                    msg.header.stamp = states[-1].header.stamp
+                    publisher.publish(msg)
+                    sent += 1
+                    next_sample, next_time = newest + every * 1_000_000, now + every * 1e-3
+                probe.executor.spin_once(timeout_sec=0.001)
+                newest = stamp_ns(states[-1])
+            return sent, newest
 
-        answer(lambda k: [GOOD_TORQUE], 0.4)
+        answer(lambda k: [GOOD_TORQUE], 400)
         warnings_before = plant.output().count("not one finite torque")
         started = time.monotonic()
-        bad_sent, _ = answer(lambda k: BAD_EFFORTS[k % len(BAD_EFFORTS)], 0.6, pace=0.004)
-        answer(lambda k: [GOOD_TORQUE], 0.4)
+        bad_sent, _ = answer(lambda k: BAD_EFFORTS[k % len(BAD_EFFORTS)], 600, every=4)
+        answer(lambda k: [GOOD_TORQUE], 400)
         elapsed = time.monotonic() - started
-        probe.spin_for(0.5)   # the probe lags the 1 kHz stream; receive the rest of it
+        # the probe lags the 1 kHz stream: receive it up to the sample the plant had reached
+        # when the last good command had been sent (its first /diagnostics report after that)
+        answered_ns = time.time_ns()
+
+        def sample_reached():
+            reports = [array for array in diagnostics if stamp_ns(array) >= answered_ns]
+            return latest_values(reports, "plant_node")
+        report = probe.spin_until(sample_reached, 10.0, "a plant report after the commands")
+        end_sample = int(report["sample"])
+        probe.spin_until(lambda: stamp_ns(states[-1]) >= end_sample * 1_000_000, 10.0,
+                         f"the plant's states up to sample {end_sample}")
 
         # applied torque over time: good, then zero while bad commands arrive (not the good one
         # held), then good again — exactly three stretches
         efforts = [s.effort[0] for s in sorted(states, key=stamp_ns)]
         first_good = efforts.index(GOOD_TORQUE)
         runs = [(value, len(list(group))) for value, group in itertools.groupby(efforts[first_good:])]
+        print(f"plant: torque stretches {runs[:6]} over {len(states)} states received in "
+              f"{elapsed:.2f} s of commands")
         assert [value for value, _ in runs] == [GOOD_TORQUE, 0.0, GOOD_TORQUE], runs[:10]
         assert runs[1][1] >= 300 and runs[2][1] >= 100, runs
         assert all(math.isfinite(s.position[0]) and math.isfinite(s.velocity[0]) and

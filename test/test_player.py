@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -19,8 +20,9 @@ from sensor_msgs.msg import JointState
 from ros_harness import stamp_ns, wait_for
 from svm_friction_ros.bag import BagReader, BagWriter
 from svm_friction_ros.bag.metadata import qos_profile_record
-from test_recorder import (STARTUP, assert_values, final_output, published_count, start_publisher,
-                           start_recorder, wait_recording)
+from test_recorder import (STARTUP, assert_values, collect_diagnostics, final_output,
+                           published_count, start_publisher, start_recorder, wait_recorded,
+                           wait_recorded_settled, wait_recording)
 
 TYPE = "sensor_msgs/msg/JointState"
 START_NS = 1_700_000_000_000_000_000
@@ -90,10 +92,11 @@ def play(graph, bag, **params):
 
 def test_recorded_stream_replays_with_its_content_and_timing(ros_graph, ros_probe, tmp_path):
     bag = tmp_path / "recorded"
+    diagnostics = collect_diagnostics(ros_probe)
     recorder = start_recorder(ros_graph, bag, include_regex="/servo/state")
     publisher = start_publisher(ros_graph, "/servo/state:reliable", count=1500)
     assert published_count(publisher) == 1500
-    time.sleep(0.3)
+    wait_recorded(ros_probe, diagnostics, {"/servo/state": 1500})
     assert recorder.stop(signal.SIGINT) == 0
     with BagReader(bag) as reader:
         log_times = [m.log_time for m in reader.messages(["/servo/state"])]
@@ -101,8 +104,11 @@ def test_recorded_stream_replays_with_its_content_and_timing(ros_graph, ros_prob
 
     received = collect_with_arrival(ros_probe, JointState, "/servo/state")
     report = tmp_path / "player.json"
+    # SCHED_FIFO (where permitted): the timing asserted is the player's, not that of a scheduler
+    # sharing 2 cores with other suites (measured at normal scheduling, load average 7: own
+    # lateness p50 1.1 and 1.6 ms in 2 of 3 runs)
     player = play(ros_graph, bag, start_delay=0.3,  # new DDS connections settle first
-                  report_file=str(report))
+                  report_file=str(report), realtime_priority=10)
     ros_probe.spin_until(lambda: len(received) >= 1500, STARTUP + 10, "1500 replayed states")
     wait_for(lambda: not player.alive(), 20.0, what="player to finish")
     assert player.proc.returncode == 0
@@ -125,7 +131,8 @@ def test_rate_start_offset_and_topic_filter(ros_graph, ros_probe, tmp_path):
                     if m.log_time >= START_NS + 500_000_000]
     states = collect_with_arrival(ros_probe, JointState, "/servo/state")
     friction = collect_with_arrival(ros_probe, JointState, "/servo/friction")
-    player = play(ros_graph, bag, rate=4.0, start_offset=0.5, include_regex="/servo/state")
+    player = play(ros_graph, bag, rate=4.0, start_offset=0.5, include_regex="/servo/state",
+                  realtime_priority=10)   # as above: the player's timing, not the machine's load
     wait_for(lambda: not player.alive(), STARTUP + 10, what="player to finish")
     ros_probe.spin_until(lambda: len(states) >= len(expected), 5.0, "replayed states")
     assert [m.position[0] for _, m in states] == [position for _, position in expected]
@@ -176,18 +183,28 @@ def test_replayed_state_stream_gives_a_fresh_controller_the_recorded_commands(ro
 
     system = CONFIG / "system1_lugre.yaml"
     bag = tmp_path / "loop"
+    diagnostics = collect_diagnostics(ros_probe)
+    run_commands = collect_with_arrival(ros_probe, JointState, "/servo/command")
     recorder = start_recorder(ros_graph, bag, include_regex="/servo/(state|command)")
     controller = ros_graph.start("controller_node", system)
     wait_recording(recorder, "/servo/command")
     plant = ros_graph.start("plant_node", system, params={"duration": 4.0})
-    wait_for(lambda: "duration reached" in plant.output(), STARTUP + 30, what="plant to finish")
-    time.sleep(0.5)
+    wait_for(lambda: not plant.alive(), STARTUP + 30, what="plant to finish and exit")
+    assert plant.proc.returncode == 0
+    # the plant exits once its states are acknowledged (in the recorder's queue); the last
+    # message of the run is the controller's answer to the plant's last sample
+    last_sample = int(re.search(r"duration reached after (\d+) samples", plant.output()).group(1))
+    last_stamp = last_sample * 1_000_000  # k·T, system1's sample_period 1 ms
+    ros_probe.spin_until(lambda: any(stamp_ns(c) == last_stamp for _, c in run_commands),
+                         20.0, f"the controller's command for the last sample {last_sample}")
+    wait_recorded_settled(ros_probe, diagnostics, ["/servo/state", "/servo/command"], time.time_ns())
     assert recorder.stop(signal.SIGINT) == 0
     controller.stop(signal.SIGINT)
     with BagReader(bag) as reader:
         recorded = {stamp_ns(command): command.effort[0]
                     for _, command in reader.decoded(["/servo/command"])}
         replayed_states = reader.topics["/servo/state"].message_count
+        recorded_states = [stamp_ns(state) for _, state in reader.decoded(["/servo/state"])]
     assert len(recorded) > 300
 
     commands = collect_with_arrival(ros_probe, JointState, "/servo/command")
@@ -200,22 +217,13 @@ def test_replayed_state_stream_gives_a_fresh_controller_the_recorded_commands(ro
     wait_for(lambda: "playing" in player.output(), STARTUP, what="player up")
     ros_graph.start("controller_node", system)
     ros_probe.spin_until(lambda: not player.alive(), STARTUP + 30, "player to finish")
-    ros_probe.spin_until(quiet_for(commands, 1.0), 20.0, "the last replayed commands")
+    # the controller always answers the newest state, so the last replayed one is answered last
+    last_state = max(recorded_states)
+    ros_probe.spin_until(lambda: any(stamp_ns(c) == last_state for _, c in commands), 20.0,
+                         "the command for the last replayed state")
     answered = {stamp_ns(command): command.effort[0] for _, command in commands}
     common = sorted(set(answered) & set(recorded))
     print(f"controller replay: {len(answered)} commands for {replayed_states} replayed states, "
           f"{len(common)} compared with the recording")
     assert len(common) >= 0.5 * min(len(recorded), replayed_states)
     assert [answered[s] for s in common] == [recorded[s] for s in common]
-
-
-def quiet_for(received: list, seconds: float):
-    """A condition: nothing was added to `received` for `seconds`."""
-    last = {"count": -1, "since": time.monotonic()}
-
-    def quiet() -> bool:
-        if len(received) != last["count"]:
-            last.update(count=len(received), since=time.monotonic())
-        return time.monotonic() - last["since"] > seconds
-
-    return quiet

@@ -18,9 +18,13 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ros_harness import BIN, CONFIG, wait_for
+from diagnostic_msgs.msg import DiagnosticArray
+
+from ros_harness import BIN, CONFIG, stamp_ns, wait_for
 
 STARTUP = 30.0  # processes import rclpy (and numpy) on a shared, loaded machine
+REPORT_PERIOD = 0.1  # s between the test recorders' message-count reports on /diagnostics
+TAKEN = 30.0  # deadline for a recorder to report what it was sent (a loaded machine)
 TYPE = "sensor_msgs/msg/JointState"
 
 
@@ -100,8 +104,54 @@ def published_count(publisher, timeout: float = 60.0) -> int:
 # --- helpers for recorder tests -------------------------------------------------------------
 
 def start_recorder(graph, bag: Path, **params):
-    params = {"output": str(bag), "discovery_period": 0.05, **params}
+    params = {"output": str(bag), "discovery_period": 0.05, "report_period": REPORT_PERIOD,
+              **params}
     return graph.start("recorder_node", params=params)
+
+
+def recorder_reports(diagnostics, after_ns: int = 0) -> list[dict]:
+    """The recorder's message-count reports on /diagnostics ({topic: messages written}), oldest
+    first, of those stamped at or after `after_ns` (the recorder's clock is the system clock)."""
+    reports = []
+    for array in diagnostics:
+        if stamp_ns(array) < after_ns:
+            continue
+        for status in array.status:
+            if status.name.startswith("recorder: recording"):
+                reports.append({kv.key: int(kv.value) for kv in status.values})
+    return reports
+
+
+def wait_recorded(probe, diagnostics, counts: dict, timeout: float = TAKEN) -> None:
+    """Until the recorder reports that it has taken exactly `counts` ({topic: n}) from its
+    queues into the bag — what a test published and had acknowledged — so that stopping it
+    now (SIGINT, SIGTERM, or SIGKILL losing only the open chunk) is the test's only variable."""
+    def reached():
+        reports = recorder_reports(diagnostics)
+        return reports and all(reports[-1].get(t) == n for t, n in counts.items())
+    try:
+        probe.spin_until(reached, timeout, f"recorder to report {counts}")
+    except TimeoutError:
+        reports = recorder_reports(diagnostics)
+        raise AssertionError(f"recorder reports {reports[-1] if reports else None} after "
+                             f"{timeout} s, expected {counts}") from None
+
+
+def wait_recorded_settled(probe, diagnostics, topics, after_ns: int,
+                          timeout: float = TAKEN) -> dict:
+    """For streams whose count a test cannot know (best effort, or a realtime plant's samples
+    from whenever discovery matched): once their sources are done (`after_ns`, system clock),
+    until two consecutive recorder reports stamped after that agree on `topics` — every take in
+    between found nothing new. Returns those counts."""
+    def settled():
+        reports = [{t: r.get(t) for t in topics} for r in recorder_reports(diagnostics, after_ns)]
+        return len(reports) >= 2 and reports[-1] == reports[-2] and reports[-1]
+    return probe.spin_until(settled, timeout, f"recorder's counts of {topics} to settle")
+
+
+def collect_diagnostics(probe) -> list:
+    """Every /diagnostics array the probe receives (the recorder's reports among them)."""
+    return probe.collect(DiagnosticArray, "/diagnostics", 100)
 
 
 def wait_recording(recorder, *topics: str, timeout: float = STARTUP) -> None:
@@ -149,7 +199,7 @@ def assert_values(decoded, topic: str, count: int) -> None:
 # --- tests ----------------------------------------------------------------------------------
 
 def test_an_independent_rosbag2_reader_reads_the_recording_to_the_published_values(
-        ros_graph, tmp_path):
+        ros_graph, ros_probe, tmp_path):
     """`rosbags` — its own metadata.yaml parser, MCAP storage reader and CDR deserializer with
     the Jazzy type store, nothing shared with this package or the mcap library — opens the bag
     folder as rosbag2 and gets every message back with the published values."""
@@ -157,11 +207,12 @@ def test_an_independent_rosbag2_reader_reads_the_recording_to_the_published_valu
     from rosbags.typesys import Stores, get_typestore
 
     bag = tmp_path / "for_rosbags"
+    diagnostics = collect_diagnostics(ros_probe)
     recorder = start_recorder(ros_graph, bag, exclude_regex="/(rosout|parameter_events)")
     wait_for(lambda: "recording to" in recorder.output(), STARTUP, what="recorder up")
     loop = start_publisher(ros_graph, "/servo/state:reliable", "/servo/friction:reliable", count=500)
     assert published_count(loop) == 500
-    time.sleep(0.3)
+    wait_recorded(ros_probe, diagnostics, {"/servo/state": 500, "/servo/friction": 500})
     assert stop(recorder) == 0
 
     typestore = get_typestore(Stores.ROS2_JAZZY)
@@ -178,7 +229,9 @@ def test_an_independent_rosbag2_reader_reads_the_recording_to_the_published_valu
     assert_values(decoded, "/servo/friction", 500)
 
 
-def test_records_every_topic_exactly_including_late_and_latched_ones(ros_graph, tmp_path):
+def test_records_every_topic_exactly_including_late_and_latched_ones(ros_graph, ros_probe,
+                                                                     tmp_path):
+    diagnostics = collect_diagnostics(ros_probe)
     # a latched topic published before the recorder exists: matching transient-local QoS gets it
     latched = start_publisher(ros_graph, "/latched:reliable:transient_local", count=1,
                               no_wait=True, linger=60)
@@ -192,7 +245,10 @@ def test_records_every_topic_exactly_including_late_and_latched_ones(ros_graph, 
     # a topic that only appears now, while the recording runs
     late = start_publisher(ros_graph, "/late:best_effort", count=200, rate=200.0)
     assert published_count(late) == 200
-    time.sleep(0.3)
+    late_done_ns = time.time_ns()
+    wait_recorded(ros_probe, diagnostics, {"/servo/state": 2000, "/servo/friction": 2000,
+                                           "/latched": 1})
+    wait_recorded_settled(ros_probe, diagnostics, ["/late"], late_done_ns)  # best effort
     assert stop(recorder) == 0
     assert "complete" in final_output(recorder)
 
@@ -232,14 +288,15 @@ def test_records_every_topic_exactly_including_late_and_latched_ones(ros_graph, 
     assert state_topic["offered_qos_profiles"][0]["reliability"] == "reliable"
 
 
-def test_sigterm_leaves_a_complete_bag(ros_graph, tmp_path):
+def test_sigterm_leaves_a_complete_bag(ros_graph, ros_probe, tmp_path):
     from svm_friction_ros.bag import BagReader
 
     bag = tmp_path / "terminated"
+    diagnostics = collect_diagnostics(ros_probe)
     recorder = start_recorder(ros_graph, bag, chunk_size=8192, compression="lz4")
     publisher = start_publisher(ros_graph, "/servo/state:reliable", count=1500)
     assert published_count(publisher) == 1500
-    time.sleep(0.3)
+    wait_recorded(ros_probe, diagnostics, {"/servo/state": 1500})
     assert stop(recorder, signal.SIGTERM) == 0
     with BagReader(bag) as reader:
         assert reader.verify() == reader.message_count
@@ -249,16 +306,19 @@ def test_sigterm_leaves_a_complete_bag(ros_graph, tmp_path):
     assert_values(decoded, "/servo/state", 1500)
 
 
-def test_sigkill_loses_at_most_the_last_chunk_and_repair_makes_the_bag_whole(ros_graph, tmp_path):
+def test_sigkill_loses_at_most_the_last_chunk_and_repair_makes_the_bag_whole(ros_graph, ros_probe,
+                                                                            tmp_path):
     from svm_friction_ros.bag import BagError, BagReader
 
     chunk_size = 16 * 1024
     bag = tmp_path / "killed"
+    diagnostics = collect_diagnostics(ros_probe)  # not recorded, but still reported there
     recorder = start_recorder(ros_graph, bag, chunk_size=chunk_size,
                               exclude_regex="/(rosout|diagnostics|parameter_events)")
     publisher = start_publisher(ros_graph, "/servo/state:reliable", count=3000)
     published = published_count(publisher)
-    time.sleep(0.5)  # everything taken from the queue into the open chunk
+    # everything taken from the queue into the bag (the open chunk is what SIGKILL may lose)
+    wait_recorded(ros_probe, diagnostics, {"/servo/state": published})
     stop(recorder, signal.SIGKILL)
     with pytest.raises(BagError, match="killed"):
         BagReader(bag)
@@ -325,20 +385,24 @@ def test_bad_topic_pattern_is_rejected_with_a_reason(ros_graph, ros_probe, tmp_p
 
 
 @pytest.mark.skipif(not (BIN / "plant_node").exists(), reason="plant_node not installed yet")
-def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, tmp_path):
+def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, ros_probe, tmp_path):
     """The realtime plant starts publishing at once, so the recording starts at some sample F
     (when discovery matched); from there every sample up to the plant's last is in the bag,
     once: recorded = published - F."""
     from svm_friction_ros.bag import BagReader, read_joint_states
 
     bag, report = tmp_path / "plant", tmp_path / "plant.json"
+    diagnostics = collect_diagnostics(ros_probe)
     recorder = start_recorder(ros_graph, bag, include_regex="/servo/.*")
     plant = ros_graph.start("plant_node", CONFIG / "system1_lugre.yaml",
                             params={"clock_mode": "realtime", "duration": 5.0,
                                     "report_file": str(report)})
     published = wait_for(lambda: end_of_run_report(report), 120.0, what="plant's report")["published"]
     wait_for(lambda: not plant.alive(), 30.0, what="plant to hand over its last samples and exit")
-    time.sleep(0.3)
+    # the plant waited for its samples to be acknowledged (in the recorder's queue) before it
+    # exited; where the recording started is unknown, so: until the recorder has taken them all
+    wait_recorded_settled(ros_probe, diagnostics, ["/servo/state", "/servo/friction"],
+                          time.time_ns())
     assert stop(recorder) == 0
     with BagReader(bag) as reader:
         reader.verify()
@@ -353,13 +417,14 @@ def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, tmp_path):
 
 @pytest.mark.skipif(not (BIN / "plant_node").exists() or not (BIN / "controller_node").exists(),
                     reason="plant_node / controller_node not installed yet")
-def test_paced_plant_every_published_state_is_in_the_bag(ros_graph, tmp_path):
+def test_paced_plant_every_published_state_is_in_the_bag(ros_graph, ros_probe, tmp_path):
     """The paced plant waits for its controller, so the recorder can be subscribed before the
     first sample: then the bag holds exactly the plant's published count."""
     from svm_friction_ros.bag import BagReader, read_joint_states
 
     bag, report = tmp_path / "paced", tmp_path / "plant.json"
     system = CONFIG / "system1_lugre.yaml"
+    diagnostics = collect_diagnostics(ros_probe)
     recorder = start_recorder(ros_graph, bag, include_regex="/servo/.*")
     plant = ros_graph.start("plant_node", system, params={
         "real_time_factor": 0.0, "duration": 2.0, "report_file": str(report)})
@@ -367,7 +432,7 @@ def test_paced_plant_every_published_state_is_in_the_bag(ros_graph, tmp_path):
     ros_graph.start("controller_node", system, params={"use_sim_time": True})
     published = wait_for(lambda: end_of_run_report(report), 120.0, what="plant's report")["published"]
     wait_for(lambda: not plant.alive(), 30.0, what="plant to hand over its last samples and exit")
-    time.sleep(0.3)
+    wait_recorded(ros_probe, diagnostics, {"/servo/state": published, "/servo/friction": published})
     assert stop(recorder) == 0
     with BagReader(bag) as reader:
         series = {topic: read_joint_states(reader, topic) for topic in ("/servo/state", "/servo/friction")}
