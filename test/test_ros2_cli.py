@@ -11,7 +11,7 @@ import yaml
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from ros2_cli import PACKAGE, Ros2Graph, colcon_install  # noqa: F401 (colcon_install: a fixture)
+from ros2_cli import Ros2Graph, colcon_install  # noqa: F401 (colcon_install: a fixture)
 from ros_harness import RosProbe
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import friction_from_parameters
