@@ -4,7 +4,9 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 # the real ROS 2 Jazzy command line (ros2 run/param/topic/node, ros2 launch): no wheels exist, so
 # its sources beside this repository are built into the venv (idempotent; its own stamp file)
-ROS2_CLI_INSTALLER ?= ../shared/ros2-cli/install.sh
+# its sources lie in shared/ beside the checkout (../shared), or at /work/shared for a clone elsewhere
+ROS2_CLI_INSTALLER ?= $(firstword $(wildcard ../shared/ros2-cli/install.sh /work/shared/ros2-cli/install.sh) \
+                        ../shared/ros2-cli/install.sh)
 ROS2_CLI := $(VENV)/opt/ros2-cli/.installed
 
 .PHONY: setup demo reproduce test bench clean
