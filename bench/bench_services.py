@@ -35,7 +35,9 @@ for the other phase. In each phase:
       default of 1 s that was about half the runs here, against the idle node too), its
       CPU time, its main thread's run-queue wait and sleep (what is neither: the verb's two fixed
       0.5 s discovery spins, waiting for discovery and for the answer), and the difference to
-      the idle baseline under the same load. The verb has no timeout on the call itself: a node
+      the idle baseline under the same load, of the medians and of the minima (the verb's time
+      came out bimodal here, against the idle node too: ~1.6-3.3 s or ~4.4-8 s, so with a few
+      runs the median says mostly which mode dominated; the minimum is the steadier figure). The verb has no timeout on the call itself: a node
       that is discovered and then never answers keeps it waiting (killed after 30 s here);
   (c) /diagnostics of plant_node (received by a second node of this process, spun in its own
       thread): the largest gap between consecutive messages, by arrival and by header stamp,
@@ -658,6 +660,7 @@ def summarize(phases: list[dict], variants: list[str]) -> dict:
             entry["cli"] = {
                 "runs": len(cli), "failed": len(cli) - len(good),
                 "median_s": median(c["seconds"] for c in good),
+                "min_s": min((c["seconds"] for c in good), default=math.nan),
                 "max_s": max((c["seconds"] for c in good), default=math.nan),
                 "cpu_median_s": median(c["cpu_seconds"] for c in good),
                 "main_thread_runqueue_median_s": median(c["main_thread_runqueue_s"] for c in good),
@@ -686,6 +689,7 @@ def summarize(phases: list[dict], variants: list[str]) -> dict:
             e["p99_vs_idle"] = e["p99_s"] / b["p99_s"] if b["p99_s"] > 0 else math.nan
         entry["cli"]["median_minus_idle_s"] = entry["cli"]["median_s"] - base["cli"]["median_s"]
         entry["cli"]["median_vs_idle"] = entry["cli"]["median_s"] / base["cli"]["median_s"]
+        entry["cli"]["min_minus_idle_s"] = entry["cli"]["min_s"] - base["cli"]["min_s"]
         entry["meets"] = meets(entry)
     return summary
 
@@ -719,21 +723,21 @@ def print_tables(summary: dict, verb_timeout: float) -> None:
                   f"{ms(n['p99_s']):>7} {ms(n['max_s']):>8} {n['over_1s']:>4} {lost:>5} "
                   f"{n.get('p99_vs_idle', math.nan):>8.2f}")
     print(f"\n(b) `ros2 param get --no-daemon{verb} /plant_node watchdog_timeout` [s]: wall time of the runs "
-          "that printed the value (median, max), the verb's CPU time, its main thread's run-queue "
-          "wait and sleep (medians), vs idle under the same load; (c) plant /diagnostics: messages, "
+          "that printed the value (min, median, max), the verb's CPU time, its main thread's run-queue "
+          "wait and sleep (medians), min and median vs idle under the same load, median ratio; (c) plant /diagnostics: messages, "
           "largest gap by arrival and by stamp [s] (up to a node's error line), not-OK statuses; "
           "the loop's samples/s; 1-min load average; machine CPU busy %; plant/controller CPU %")
-    print(f"{'variant/load':<22} {'runs':>4} {'fail':>4} {'median':>6} {'max':>6} {'cpu':>5} {'runq':>5} "
-          f"{'slept':>5} {'Δidle':>6} {'ratio':>5} | {'diag':>4} {'gap':>6} {'stamp':>6} {'!ok':>3} | "
+    print(f"{'variant/load':<22} {'runs':>4} {'fail':>4} {'min':>5} {'median':>6} {'max':>6} {'cpu':>5} "
+          f"{'runq':>5} {'slept':>5} {'Δmin':>6} {'Δmed':>6} {'ratio':>5} | {'diag':>4} {'gap':>6} {'stamp':>6} {'!ok':>3} | "
           f"{'samples/s':>9} {'load1':>9} {'cpu%':>4} {'nodes%':>7} | meets: client cli diag")
     for key, entry in summary.items():
         c, d, m = entry["cli"], entry["diagnostics"], entry.get("meets", {})
         nodes_cpu = "/".join(f"{entry['node_cpu_percent'][n]:.0f}" for n in NODES)
         verdict = " ".join(f"{'yes' if m.get(k) else 'NO':>{w}}" for k, w in
                            (("client", 6), ("ros2_param_get", 3), ("diagnostics_1hz", 4)))
-        print(f"{key:<22} {c['runs']:>4} {c['failed']:>4} {c['median_s']:>6.2f} {c['max_s']:>6.2f} "
-              f"{c['cpu_median_s']:>5.2f} {c['main_thread_runqueue_median_s']:>5.2f} "
-              f"{c['main_thread_slept_median_s']:>5.2f} "
+        print(f"{key:<22} {c['runs']:>4} {c['failed']:>4} {c['min_s']:>5.2f} {c['median_s']:>6.2f} "
+              f"{c['max_s']:>6.2f} {c['cpu_median_s']:>5.2f} {c['main_thread_runqueue_median_s']:>5.2f} "
+              f"{c['main_thread_slept_median_s']:>5.2f} {c.get('min_minus_idle_s', math.nan):>+6.2f} "
               f"{c.get('median_minus_idle_s', math.nan):>+6.2f} {c.get('median_vs_idle', math.nan):>5.2f} | "
               f"{d['received']:>4} {d['gap_max_s']:>6.2f} {d['stamp_gap_max_s']:>6.2f} {d['not_ok']:>3} | "
               f"{d['loop_samples_per_s']:>9.0f} {entry['loadavg_1min'][0]:>4.1f}-{entry['loadavg_1min'][1]:<4.1f} "
