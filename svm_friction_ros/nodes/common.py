@@ -118,7 +118,7 @@ def run_node(node_class, args=None) -> int:
         pass
     finally:
         node.stop()
-        flush_publishers(node)
+        flush_publishers(node, executor)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
@@ -151,18 +151,25 @@ def create_or_report(name: str, node_factory):
         return None
 
 
-def flush_publishers(node, timeout: float = 5.0) -> None:
+FLUSH_STEP = Duration(seconds=0.01)
+
+
+def flush_publishers(node, executor, timeout: float = 5.0) -> None:
     """Wait (bounded) until every reliable publisher's samples are acknowledged, so a reader that
     fell behind — the recorder on a loaded machine — still gets the end of the run. A reader that
     lost samples asks for them again only at the writer's next heartbeat (Fast DDS: every 3 s),
     hence more than 3 s (seen with 2 s: a bag without the run's last 81 states). One deadline for
-    all publishers: a reader killed with SIGKILL never acknowledges until its lease ends."""
-    if rclpy.ok(context=node.context):
-        deadline = time.monotonic() + timeout
-        for publisher in node.publishers:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0 or not publisher.wait_for_all_acked(Duration(seconds=remaining)):
-                break
+    all publishers: a reader killed with SIGKILL never acknowledges until its lease ends. The
+    executor keeps turning meanwhile, so the node's services answer until it exits (a blocking
+    wait left a stopping node discovered but silent for up to 5 s: bench/bench_services.py)."""
+    if not rclpy.ok(context=node.context):
+        return
+    deadline = time.monotonic() + timeout
+    pending = list(node.publishers)
+    while pending and time.monotonic() < deadline:
+        pending = [p for p in pending if not p.wait_for_all_acked(FLUSH_STEP)]
+        if pending:
+            executor.spin_once(timeout_sec=FLUSH_STEP.nanoseconds * 1e-9)
 
 
 def reduce_timer_slack() -> None:

@@ -371,11 +371,16 @@ class PlantNode(Node):
         newest = self._plant.sample_index
         if not 0 <= newest - index < PUBLISH_TIME_RING:
             return
-        waited = received_ns - self._publish_ns[index % PUBLISH_TIME_RING]
-        self.stats.round_trip(waited)
+        self.stats.round_trip(received_ns - self._publish_ns[index % PUBLISH_TIME_RING])
         if self.clock_mode == "paced" and index == newest and self._answer is None and self._started:
-            self.stats.waited(waited)
+            self._count_wait(received_ns)
             self._answer = torque
+
+    def _count_wait(self, now_ns: int) -> None:
+        """Paced: add the wait for the current sample's command, up to now, to the window (the
+        part before the window started belongs to the window before, or to no statistics)."""
+        since_ns = max(self._publish_ns[self._plant.sample_index % PUBLISH_TIME_RING], self._window_start_ns)
+        self.stats.waited(max(now_ns - since_ns, 0))
 
     def spin_once(self, executor) -> None:
         """One turn of the node's only thread: serve the executor, or run a sample that is due."""
@@ -484,6 +489,8 @@ class PlantNode(Node):
 
     def _publish_diagnostics(self) -> None:
         now_ns = time.monotonic_ns()
+        if self.clock_mode == "paced" and self._started and self._answer is None:
+            self._count_wait(now_ns)                  # the wait so far belongs to this window
         seconds = (now_ns - self._window_start_ns) * 1e-9
         self._window_start_ns = now_ns
         window = self.stats.roll_window()

@@ -222,7 +222,7 @@ def main(args=None) -> int:
     finally:
         stop.set()
         player.join()
-        flush_publishers(node)
+        flush_publishers(node, executor)
         if failure:
             node.get_logger().error(str(failure[0]))
         figures = node.figures(time.monotonic() - started)
