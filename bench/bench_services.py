@@ -153,8 +153,8 @@ def cli_environment(env: dict) -> dict:
 
 
 def ros2_param_get(processes: Processes, env: dict, node: str, name: str, stop,
-                   verb_timeout: float) -> dict:
-    """One `ros2 param get --no-daemon`: wall time; the verb's own CPU time (user + system of all
+                   verb_timeout: float, daemon: bool = False) -> dict:
+    """One `ros2 param get` (--no-daemon unless `daemon`): wall time; the verb's own CPU time (user + system of all
     its threads, from wait4); of its main thread the time on a CPU and waiting for one (the run
     queue, /proc/<pid>/schedstat, last read ≤ 20 ms before it exited), so that the rest, the
     time it slept, is the verb's fixed 2 × 0.5 s discovery spins plus waiting for discovery and
@@ -162,7 +162,8 @@ def ros2_param_get(processes: Processes, env: dict, node: str, name: str, stop,
     started = time.monotonic()
     output = tempfile.TemporaryFile()
     timeout = ["--timeout", f"{verb_timeout:g}"] if verb_timeout > 0 else []
-    proc = processes.popen([str(ROS2), "param", "get", "--no-daemon", *timeout, f"/{node}", name], env=env,
+    no_daemon = [] if daemon else ["--no-daemon"]
+    proc = processes.popen([str(ROS2), "param", "get", *no_daemon, *timeout, f"/{node}", name], env=env,
                            stdout=output, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     schedstat, status, usage, ended_by = None, None, None, None
     while True:
@@ -564,7 +565,7 @@ def run_phase(variant: str, round_: int, loaded: bool, bench: Bench, processes: 
         cli = []
         while len(cli) < args.cli_repeats and not watch():
             cli.append(ros2_param_get(processes, cli_env, "plant_node", QUERY["plant_node"], watch,
-                                      args.verb_timeout))
+                                      args.verb_timeout, args.daemon))
         load.append(os.getloadavg()[0])
         cpu_after = cpu_seconds(nodes.runs)
         end = time.monotonic()
@@ -709,7 +710,7 @@ def ms(seconds: float) -> str:
     return "nan" if math.isnan(seconds) else f"{1000 * seconds:.1f}"
 
 
-def print_tables(summary: dict, verb_timeout: float) -> None:
+def print_tables(summary: dict, verb_timeout: float, daemon: bool = False) -> None:
     verb = f" --timeout {verb_timeout:g}" if verb_timeout > 0 else ""
     print("\n(a) persistent rclpy client, get_parameters every ~50 ms — latency [ms]; lost: given up "
           "after --give-up s (pending when a node exited: +n)")
@@ -722,7 +723,7 @@ def print_tables(summary: dict, verb_timeout: float) -> None:
             print(f"{key:<22} {node.split('_')[0]:<11} {n['answered']:>6} {ms(n['p50_s']):>7} "
                   f"{ms(n['p99_s']):>7} {ms(n['max_s']):>8} {n['over_1s']:>4} {lost:>5} "
                   f"{n.get('p99_vs_idle', math.nan):>8.2f}")
-    print(f"\n(b) `ros2 param get --no-daemon{verb} /plant_node watchdog_timeout` [s]: wall time of the runs "
+    print(f"\n(b) `ros2 param get{'' if daemon else ' --no-daemon'}{verb} /plant_node watchdog_timeout` [s]: wall time of the runs "
           "that printed the value (min, median, max), the verb's CPU time, its main thread's run-queue "
           "wait and sleep (medians), min and median vs idle under the same load, median ratio; (c) plant /diagnostics: messages, "
           "largest gap by arrival and by stamp [s] (up to a node's error line), not-OK statuses; "
@@ -762,6 +763,9 @@ def parse_arguments(argv=None) -> argparse.Namespace:
                              "discovered (0: the verb's default, 1 s, which on this loaded 2-core "
                              "machine failed with 'Node not found' in about half the runs, against "
                              "the idle node too)")
+    parser.add_argument("--daemon", action="store_true",
+                        help="`ros2 param get` through a ros2 daemon on the bench's domain (started "
+                             "and stopped here), as a user's shell has one, instead of --no-daemon")
     parser.add_argument("--interval", type=float, default=0.05, help="s between a node's calls")
     parser.add_argument("--give-up", type=float, default=5.0,
                         help="s after which a call counts as unanswered (and is dropped)")
@@ -799,6 +803,9 @@ def main(argv=None) -> int:
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
                                            "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE")})
     cli_env = cli_environment(env)
+    if args.daemon:
+        subprocess.run([str(ROS2), "daemon", "start"], env=cli_env, check=True, timeout=60,
+                       stdout=subprocess.DEVNULL)
     signal.signal(signal.SIGTERM, interrupt)
     signal.signal(signal.SIGINT, interrupt)   # also when started in the background (SIG_IGN)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -855,13 +862,15 @@ def main(argv=None) -> int:
         print("interrupted: stopping every process started", file=sys.stderr)
     finally:
         processes.stop_all()
+        if args.daemon:
+            subprocess.run([str(ROS2), "daemon", "stop"], env=cli_env, timeout=60, stdout=subprocess.DEVNULL)
         if bench is not None:
             bench.close()
         sampling.set()
         load_samples.append((round(time.monotonic() - started, 1), os.getloadavg()[0]))
     measured = [p for p in phases if "error" not in p]
     summary = summarize(measured, args.variant_list)
-    print_tables(summary, args.verb_timeout)
+    print_tables(summary, args.verb_timeout, args.daemon)
     errors = [p for p in phases if "error" in p]
     for p in errors:
         print(f"!! round {p['round'] + 1} {p['variant']}: {p['error']}")
