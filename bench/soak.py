@@ -30,7 +30,8 @@ import psutil
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from svm_friction_ros.launch import NodeRun, config_file, node_executable, ros_environment  # noqa: E402
+from svm_friction_ros.launch import (CLOCK_MODES, NodeRun, config_file, node_executable,  # noqa: E402
+                                     ros_environment)
 
 PLANT_KEYS = ("achieved_rate_hz", "period_jitter_p99_us", "period_max_us", "round_trip_p50_us",
               "round_trip_p99_us", "fresh_command_fraction", "watchdog_samples", "published")
@@ -133,7 +134,7 @@ def recorded_counts(bag: Path) -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=float, default=10.0, help="sample time to run (default 10)")
-    parser.add_argument("--clock-mode", choices=("paced", "realtime"), default="paced")
+    parser.add_argument("--clock-mode", choices=CLOCK_MODES, default="paced")
     parser.add_argument("--system", type=int, choices=(1, 2), default=1)
     parser.add_argument("--every", type=float, default=10.0, help="seconds between samples of the table")
     parser.add_argument("--out", type=Path, default=REPO / "out" / "soak")

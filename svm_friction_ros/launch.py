@@ -25,8 +25,9 @@ import sys
 import time
 from pathlib import Path
 
+from .loop_clock import CLOCK_MODES
+
 CONFIG_FILES = {1: "system1_lugre.yaml", 2: "system2_stribeck.yaml"}
-CLOCK_MODES = ("paced", "realtime")
 DISCOVERY_PROFILE = "fastdds_discovery.xml"
 FASTDDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"   # the name Fast DDS 2.14 (Jazzy) reads
 STOP_ESCALATION = ((signal.SIGINT, 10.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0))

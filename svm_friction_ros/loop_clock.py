@@ -12,6 +12,7 @@ machine.
 """
 from __future__ import annotations
 
+CLOCK_MODES = ("paced", "realtime")
 # Paced: a stall longer than this (the process descheduled, a burst of load) is not made up by
 # running samples back to back; the clock restarts from the stalled sample instead.
 MAX_PACED_LAG_NS = 100_000_000

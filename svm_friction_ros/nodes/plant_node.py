@@ -34,11 +34,10 @@ from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, d
                                            describe, diagnostic_status, joint_state, loop_qos,
                                            reduce_timer_slack, run_node, sample_stamp, stamp_ns,
                                            write_report)
-from svm_friction_ros.loop_clock import DeadlineClock, PacedClock
+from svm_friction_ros.loop_clock import CLOCK_MODES, DeadlineClock, PacedClock
 from svm_friction_ros.plant import DEFAULT_VELOCITY_LIMIT, HardwareOptions, PlantTripped, ServoPlant
 
 SYSTEMS = ("lugre", "lugre_nominal", "stribeck")
-CLOCK_MODES = ("paced", "realtime")
 REALTIME_LOOPS = ("deadline", "ros_timer")
 OVERRUN_POLICIES = DeadlineClock.POLICIES
 DEFAULT_MASS = {"lugre": 0.0022, "lugre_nominal": 0.0022, "stribeck": 0.0026}
@@ -146,6 +145,7 @@ class PlantNode(Node):
         self._declare_parameters()
         p = self._value
         self.clock_mode = p("clock_mode")
+        self._realtime_loop = p("realtime_loop")       # read-only: not looked up per turn
         self._period_ns = round(p("sample_period") * 1e9)
         self._plant = self._build_plant()
         self._last_sample = round(p("duration") / p("sample_period")) if p("duration") > 0 else None
@@ -199,7 +199,7 @@ class PlantNode(Node):
             self.get_logger().info(f"paced: controller connected, starting at real-time factor "
                                    f"{self._pace.real_time_factor:g}")
             self._pace.start(0, self._start_ns)
-        elif self._value("realtime_loop") == "ros_timer":
+        elif self._realtime_loop == "ros_timer":
             self._last_tick_ns = self._start_ns
             self._timer = self.create_timer(self._period_ns * 1e-9, self._timer_tick)
         else:
@@ -289,8 +289,8 @@ class PlantNode(Node):
                                         "node's one thread, or a rclpy timer (the naive baseline)",
                                         read_only=True, choices=REALTIME_LOOPS))
         self.declare_parameter("realtime_overrun", "skip",
-                               describe("deadline clock after a missed period: skip (resume from "
-                                        "now) or catch_up (run the missed samples at once)",
+                               describe("deadline clock after a missed period: skip (resume "
+                                        "after the late sample) or catch_up (run the missed samples at once)",
                                         read_only=True, choices=OVERRUN_POLICIES))
         self.declare_parameter("start_gate_node", "",
                                describe("start sample 0 only once the node of this name (the "
@@ -384,14 +384,12 @@ class PlantNode(Node):
 
     def spin_once(self, executor) -> None:
         """One turn of the node's only thread: serve the executor, or run a sample that is due."""
-        if not self._started or not self._running:
-            executor.spin_once(timeout_sec=0.1)
-        elif self.clock_mode == "paced":
+        if self._started and self._running and self.clock_mode == "paced":
             self._paced_turn(executor)
-        elif self._value("realtime_loop") == "ros_timer":
-            executor.spin_once(timeout_sec=0.1)
-        else:
+        elif self._started and self._running and self._realtime_loop == "deadline":
             self._deadline_turn(executor)
+        else:                               # not started, stopped, or the ros_timer baseline
+            executor.spin_once(timeout_sec=0.1)
 
     # --- paced --------------------------------------------------------------------------------
 
@@ -410,17 +408,16 @@ class PlantNode(Node):
             self.get_logger().warn(f"paced: no command for sample {index} within "
                                    f"{self._value('command_timeout')} s, applying zero torque",
                                    throttle_duration_sec=1.0)
-            self.stats.sample(None, self._period_ns, True, False, False, 1)
-            self._paced_step(0.0)
+            self._paced_step(0.0, answered=False)
             return
         remaining_ns = self._pace.due_ns(index + 1) - now_ns
         if remaining_ns > 0:
             executor.spin_once(timeout_sec=remaining_ns * 1e-9)
             return
-        self.stats.sample(None, self._period_ns, True, True, False, 1)
-        self._paced_step(self._answer)
+        self._paced_step(self._answer, answered=True)
 
-    def _paced_step(self, torque: float) -> None:
+    def _paced_step(self, torque: float, answered: bool) -> None:
+        self.stats.sample(None, self._period_ns, True, answered, False, 1)
         self._answer = None
         self._step(torque)
         self._pace.published(self._plant.sample_index, time.monotonic_ns())
