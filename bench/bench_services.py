@@ -67,7 +67,8 @@ from pathlib import Path
 
 import psutil
 
-from svm_friction_ros.launch import NodeRun, config_file, node_executable, node_parameters, ros_environment
+from svm_friction_ros.launch import (NodeRun, config_file, node_executable, node_parameters,
+                                     ros_environment, sourced_environment)
 
 REPO = Path(__file__).resolve().parent.parent
 ROS2 = Path(sys.prefix) / "bin" / "ros2"
@@ -147,9 +148,7 @@ def cli_environment(env: dict) -> dict:
     from bash (nothing of it guessed), with AMENT_PREFIX_PATH naming the venv."""
     shell = dict(env, AMENT_PREFIX_PATH=sys.prefix, VIRTUAL_ENV=sys.prefix,
                  PATH=f"{Path(sys.prefix) / 'bin'}{os.pathsep}{env.get('PATH', '')}")
-    dump = subprocess.run(["bash", "-c", 'set -e; source "$1"; env -0', "source", str(ROS2_CLI_SETUP)],
-                          env=shell, capture_output=True, timeout=60, check=True).stdout
-    return dict(item.split("=", 1) for item in dump.decode().split("\0") if "=" in item)
+    return sourced_environment(shell, ROS2_CLI_SETUP)
 
 
 def ros2_param_get(processes: Processes, env: dict, node: str, name: str, stop,

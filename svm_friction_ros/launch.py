@@ -65,6 +65,15 @@ def ros_environment(domain_id: int, discovery: str) -> dict:
     return env
 
 
+def sourced_environment(env: dict, *setup_scripts: Path) -> dict:
+    """`env` after bash has sourced each of `setup_scripts` (a colcon install's or the ros2 command
+    line's setup.bash), read back from the shell, so that nothing the scripts set is guessed."""
+    sources = "; ".join(f'source "${i + 1}"' for i in range(len(setup_scripts)))
+    dump = subprocess.run(["bash", "-c", f"set -e; {sources}; env -0", "source", *map(str, setup_scripts)],
+                          env=env, capture_output=True, timeout=60, check=True).stdout
+    return dict(item.split("=", 1) for item in dump.decode().split("\0") if "=" in item)
+
+
 class NodeRun:
     """One node process, its output in `<out>/<name>.log`."""
 

@@ -39,7 +39,7 @@ import pytest
 import yaml
 
 from ros_harness import BIN, REPO, NodeProcess, RosGraph, free_domain_id, isolated_ros_env, wait_for
-from svm_friction_ros.launch import FASTDDS_PROFILE_VARIABLE
+from svm_friction_ros.launch import FASTDDS_PROFILE_VARIABLE, sourced_environment
 
 PACKAGE = "svm_friction_ros"
 ROS2 = BIN / "ros2"
@@ -76,11 +76,7 @@ class Install:
         shell = {k: v for k, v in os.environ.items() if k not in AMENT_VARIABLES}
         shell.update(PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", VIRTUAL_ENV=sys.prefix,
                      AMENT_PREFIX_PATH=sys.prefix)
-        dump = subprocess.run(
-            ["bash", "-c", 'set -e; source "$1/setup.bash"; source "$2/setup.bash"; env -0',
-             "source", str(self.base), str(ROS2_CLI_PREFIX)],
-            env=shell, capture_output=True, timeout=60, check=True).stdout
-        return dict(item.split("=", 1) for item in dump.decode().split("\0") if "=" in item)
+        return sourced_environment(shell, self.base / "setup.bash", ROS2_CLI_PREFIX / "setup.bash")
 
 
 def colcon_build(workspace: Path) -> Install:
