@@ -10,6 +10,11 @@
   A 3 s lease (1 s announcements) was tried and taken out again: it shortened the bumpy seconds
   after a controller's SIGKILL, but in CI rehearsals the plant's parameter services then failed
   to answer the tests for 10-30 s.
+  Writers send a heartbeat every 100 ms instead of every 3 s while a reader has not acknowledged
+  their samples. A reader acknowledges only on a heartbeat, so a node stopping on SIGINT (which
+  waits until its last samples are acknowledged, for the recorder's sake) took 3.2 s to exit
+  and, on a loaded machine, more than 5 s; with 100 ms it exits in 0.3 s, and a recorder that
+  missed samples asks for them 30 times sooner (bench/bench_shutdown.py).
   Everything else stays Fast DDS's and the ROS 2 middleware's default, including
   ROS_AUTOMATIC_DISCOVERY_RANGE.
 -->
@@ -26,4 +31,9 @@
       </builtin>
     </rtps>
   </participant>
+  <data_writer profile_name="svm_friction_ros_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>

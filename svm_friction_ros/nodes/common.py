@@ -156,10 +156,11 @@ FLUSH_STEP = Duration(seconds=0.01)
 
 def flush_publishers(node, executor, timeout: float = 5.0) -> None:
     """Wait (bounded) until every reliable publisher's samples are acknowledged, so a reader that
-    fell behind — the recorder on a loaded machine — still gets the end of the run. A reader that
-    lost samples asks for them again only at the writer's next heartbeat (Fast DDS: every 3 s),
-    hence more than 3 s (seen with 2 s: a bag without the run's last 81 states). One deadline for
-    all publishers: a reader killed with SIGKILL never acknowledges until its lease ends. The
+    fell behind — the recorder on a loaded machine — still gets the end of the run. Readers
+    acknowledge (and ask again for lost samples) only on the writer's heartbeat: every 100 ms in
+    the package's Fast DDS profile, so this takes ~0.3 s (3 s heartbeats, Fast DDS's default,
+    made it 3.2 s: bench/bench_shutdown.py). The deadline is one for all publishers and generous:
+    a reader killed with SIGKILL never acknowledges until its lease ends. The
     executor keeps turning meanwhile, so the node's services answer until it exits (a blocking
     wait left a stopping node discovered but silent for up to 5 s: bench/bench_services.py)."""
     if not rclpy.ok(context=node.context):
