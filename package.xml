@@ -8,24 +8,45 @@
   <maintainer email="dev@svm-friction-ros.invalid">svm_friction_ros developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- run: every module the nodes, the commands (svm_friction_ros/) and launch/ import;
+       test/test_package_manifest.py checks the imports against these keys -->
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>rmw_fastrtps_cpp</exec_depend>  <!-- the RMW the package's commands select -->
+  <exec_depend>std_msgs</exec_depend>  <!-- std_msgs/Header definition written into bags -->
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
-  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-psutil</exec_depend>
-  <!-- on PyPI only: osqp, clarabel, mcap (rosdep keys python3-osqp-pip, python3-mcap-pip) -->
+  <!-- no rosdep key exists for these (rosdep/python.yaml, rosdep/base.yaml); install them with
+       pip install osqp==1.1.3 clarabel==0.11.1 mcap==1.6.0 zstandard==0.26.0
+       (the versions of requirements.txt): osqp, clarabel (SVR solvers), mcap (bags),
+       zstandard (compressed bag chunks) -->
 
+  <!-- test: what test/ imports or runs, beyond the run dependencies -->
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-psutil</test_depend>
+  <test_depend>python3-rosbags-pip</test_depend>
+  <test_depend>mcap-ros2-support</test_depend>
+  <test_depend>python3-colcon-common-extensions</test_depend>
+  <test_depend>ros2cli</test_depend>
+  <test_depend>ros2run</test_depend>
+  <test_depend>ros2param</test_depend>
+  <test_depend>ros2topic</test_depend>
+  <test_depend>ros2node</test_depend>
+  <test_depend>ros2launch</test_depend>
+  <!-- bench/ (not installed, not a test) also uses psutil and scikit-learn (python3-sklearn) -->
 
   <export>
     <build_type>ament_python</build_type>
