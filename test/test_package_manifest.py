@@ -29,6 +29,7 @@ MODULE_KEYS = {
     "rosgraph_msgs": "rosgraph_msgs",
     "diagnostic_msgs": "diagnostic_msgs",
     "rcl_interfaces": "rcl_interfaces",
+    "std_srvs": "std_srvs",
     "builtin_interfaces": "builtin_interfaces",
     "ament_index_python": "ament_index_python",
     "launch": "launch",
