@@ -1,1 +1,3 @@
-"""PD + SVM friction compensation (Zheng, Su, Mueller) on an emulated servo: ROS-free core, thin rclpy nodes."""
+"""
+PD + SVM friction compensation (Zheng, Su, Mueller) on an emulated servo: ROS-free core, thin rclpy nodes.
+"""

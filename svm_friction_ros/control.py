@@ -1,4 +1,5 @@
-"""The PD + SVM tracking law (16): u = −kp·e − kd·ė + f̂(ẋ).
+"""
+The PD + SVM tracking law (16): u = −kp·e − kd·ė + f̂(ẋ).
 
 One object serves the offline simulation and the ROS controller node, so both compute the same
 torque from the same sample. Gains and options are plain attributes with validating setters, so a
@@ -45,7 +46,8 @@ def _gain(name: str, value: float) -> float:
 
 
 class PDSVMController:
-    """u = −kp·e − kd·ė + f̂(v), e = x − x_d, ė = ẋ − ẋ_d, then clipped to ±torque_limit.
+    """
+    u = −kp·e − kd·ė + f̂(v), e = x − x_d, ė = ẋ − ẋ_d, then clipped to ±torque_limit.
 
     ``estimator`` None gives the PD law alone (f̂ = 0). ``compensation_input`` chooses v: the
     measured velocity ẋ as in (16), or the desired ẋ_d — a feedforward that does not feed

@@ -1,4 +1,5 @@
-"""Friction laws of the paper's two servo systems (ROS-free).
+"""
+Friction laws of the paper's two servo systems (ROS-free).
 
 - ``LuGreFriction`` — the dynamic LuGre law (2)-(4) of system 1, with the direction-dependent
   columns of Table 1 (ẋ > 0, ẋ < 0) or its nominal column.
@@ -70,7 +71,8 @@ def _directional(name: str, value: Directional, minimum: float, strict: bool) ->
 
 
 class LuGreFriction:
-    """LuGre law (2)-(4): f = σ0 z + σ1 ż + σ2 ẋ,  ż = ẋ − σ0 |ẋ| z / h(ẋ),  h = α0 + α1 e^{−(ẋ/α2)²}.
+    """
+    LuGre law (2)-(4): f = σ0 z + σ1 ż + σ2 ẋ,  ż = ẋ − σ0 |ẋ| z / h(ẋ),  h = α0 + α1 e^{−(ẋ/α2)²}.
 
     σ2, α0, α1 and α2 are (ẋ > 0, ẋ < 0) pairs (Table 1 has a column for each direction). At
     ẋ = 0 the choice does not matter: h only enters multiplied by |ẋ|, and σ2 by ẋ.
@@ -125,7 +127,8 @@ class LuGreFriction:
 
 
 class StribeckFriction:
-    """Set-valued law (30)-(32): f = b ẋ + f0(ẋ), with f0 = g⁺(ẋ) for ẋ > 0, −g⁻(ẋ) for ẋ < 0 and
+    """
+    Set-valued law (30)-(32): f = b ẋ + f0(ẋ), with f0 = g⁺(ẋ) for ẋ > 0, −g⁻(ẋ) for ẋ < 0 and
     any value in [−f_s⁻, f_s⁺] at ẋ = 0;  g(ẋ) = f_c + (f_s − f_c) e^{−|ẋ|/v_s}.
 
     b, f_s, f_c and v_s are (ẋ > 0, ẋ < 0) pairs (Table 2). At rest the force is whatever keeps
@@ -161,8 +164,10 @@ class StribeckFriction:
         return -self.fs[1], self.fs[0]
 
     def slip_force(self, velocity: float, direction: float) -> float:
-        """Slip friction on the branch of ``direction`` (+1.0 or −1.0), continued smoothly past
-        v = 0 (equal to (30)-(32) wherever sgn(v) = direction)."""
+        """
+        Slip friction on the branch of ``direction`` (+1.0 or −1.0), continued smoothly past
+        v = 0 (equal to (30)-(32) wherever sgn(v) = direction).
+        """
         side = 0 if direction > 0.0 else 1
         exponent = min(-direction * velocity / self.vs[side], _CONTINUATION_EXPONENT_CAP)
         stribeck = self.fc[side] + (self.fs[side] - self.fc[side]) * math.exp(exponent)
@@ -188,7 +193,8 @@ _PRESETS = {
 
 
 def friction_from_parameters(system: str, overrides: dict | None = None):
-    """A friction law from a preset ("lugre" = Table 1 directional, "lugre_nominal" = Table 1
+    """
+    A friction law from a preset ("lugre" = Table 1 directional, "lugre_nominal" = Table 1
     nominal column, "stribeck" = Table 2) with some flat parameters overridden.
 
     Unknown names and invalid values raise ValueError naming the parameter.

@@ -1,4 +1,5 @@
-"""Velocity–friction pairs for training the SVR, from what a servo log holds.
+"""
+Velocity–friction pairs for training the SVR, from what a servo log holds.
 
 Three sources, for three kinds of log:
 
@@ -40,10 +41,12 @@ class Pairs:
 
 
 def pairs_from_friction(velocity, friction) -> Pairs:
-    """Pairs straight from the emulator's /servo/friction topic (velocity, true friction).
+    """
+    Pairs straight from the emulator's /servo/friction topic (velocity, true friction).
 
     Samples at exactly zero velocity are dropped: there the friction is set-valued (a stick
-    reaction, anything within the stiction bounds) and no function of the velocity."""
+    reaction, anything within the stiction bounds) and no function of the velocity.
+    """
     v, f = np.asarray(velocity, float), np.asarray(friction, float)
     moving = v != 0.0
     return Pairs(v[moving], f[moving], "friction topic")
@@ -51,8 +54,10 @@ def pairs_from_friction(velocity, friction) -> Pairs:
 
 def pairs_from_dynamics(velocity, torque, sample_period: float, inertia: float,
                         window: int = 21, polyorder: int = 2) -> Pairs:
-    """Pairs from (1) on a hardware log: ``velocity[k]`` measured at sample k, ``torque[k]`` the
-    torque held over the sample that ended at k (the state message's effort)."""
+    """
+    Pairs from (1) on a hardware log: ``velocity[k]`` measured at sample k, ``torque[k]`` the
+    torque held over the sample that ended at k (the state message's effort).
+    """
     v = np.asarray(velocity, float)
     u = np.asarray(torque, float)
     if v.shape != u.shape or v.ndim != 1:
@@ -71,8 +76,10 @@ def pairs_from_dynamics(velocity, torque, sample_period: float, inertia: float,
 
 def pairs_from_staircase(time, velocity, torque, reference_velocity,
                          settle_time: float = 0.5, min_plateau: float = 0.2) -> Pairs:
-    """One pair per constant-velocity plateau of the reference: mean velocity, mean torque, taken
-    after ``settle_time`` into the plateau and only where at least ``min_plateau`` s remain."""
+    """
+    One pair per constant-velocity plateau of the reference: mean velocity, mean torque, taken
+    after ``settle_time`` into the plateau and only where at least ``min_plateau`` s remain.
+    """
     t, v, u, vd = (np.asarray(a, float) for a in (time, velocity, torque, reference_velocity))
     if not (t.shape == v.shape == u.shape == vd.shape) or t.ndim != 1:
         raise ValueError("time, velocity, torque and reference_velocity must have one length")
@@ -94,9 +101,11 @@ def pairs_from_staircase(time, velocity, torque, reference_velocity,
 
 
 def reduce_pairs(pairs: Pairs, bins: int = 0, decimate: int = 1) -> Pairs:
-    """Fewer pairs for a faster fit: every ``decimate``-th pair, then (if ``bins``) the mean pair of
+    """
+    Fewer pairs for a faster fit: every ``decimate``-th pair, then (if ``bins``) the mean pair of
     each of ``bins`` equal-width velocity bins per direction (empty bins dropped). Binning each
-    direction on its own keeps every bin on one side of the friction jump at v = 0."""
+    direction on its own keeps every bin on one side of the friction jump at v = 0.
+    """
     if decimate < 1 or bins < 0:
         raise ValueError("decimate must be ≥ 1 and bins ≥ 0")
     v, f = pairs.velocity[::decimate], pairs.friction[::decimate]

@@ -1,4 +1,5 @@
-"""The plant's sample clocks, free of ROS: when the next sample may be integrated.
+"""
+The plant's sample clocks, free of ROS: when the next sample may be integrated.
 
 paced (the default) — the plant is the time master, as a simulator is: sample k+1 is integrated
 only once the command answering sample k has arrived, and never before the wall-clock time
@@ -53,7 +54,8 @@ class PacedClock:
 
 
 class DeadlineClock:
-    """Absolute deadlines t0 + k·T (no drift, unlike a periodic timer that loses late ticks).
+    """
+    Absolute deadlines t0 + k·T (no drift, unlike a periodic timer that loses late ticks).
 
     After an overrun — a whole period missed, the process not scheduled — `skip` resumes from the
     time the late sample *finished* (so the executor gets a period to serve what waited; a time
@@ -77,8 +79,10 @@ class DeadlineClock:
         return self.next_ns - now_ns
 
     def advance(self, finished_ns: int) -> bool:
-        """The sample due at next_ns finished at `finished_ns`: set the next deadline; True when
-        a whole period was missed."""
+        """
+        The sample due at next_ns finished at `finished_ns`: set the next deadline; True when
+        a whole period was missed.
+        """
         self.next_ns += self.period_ns
         if finished_ns <= self.next_ns:
             return False

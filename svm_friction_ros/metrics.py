@@ -1,4 +1,5 @@
-"""The tracking figures of merit of each run, and the table that compares the runs.
+"""
+The tracking figures of merit of each run, and the table that compares the runs.
 
 Measured over a window (default t ∈ [2, 20] s) that leaves out the start-up transient from rest,
 where ẋ_d(0) = 1 rad/s but ẋ(0) = 0, so the numbers describe steady tracking.

@@ -1,4 +1,5 @@
-"""The whole loop end to end, as node processes: record PD, train, record PD + SVM, report.
+"""
+The whole loop end to end, as node processes: record PD, train, record PD + SVM, report.
 
 1. system 1 (LuGre) under PD alone, every topic recorded to an MCAP bag
 2. the trainer node fits the SVR on that bag's velocity–friction pairs

@@ -1,4 +1,5 @@
-"""The emulated servo: m ẍ = u − f (1), sampled every T with the torque held (zero-order hold).
+"""
+The emulated servo: m ẍ = u − f (1), sampled every T with the torque held (zero-order hold).
 
 Between samples the plant integrates (1) with an adaptive Dormand–Prince 5(4) pair written in
 scalar ``math`` (a handful of states does not pay for numpy calls). Why this scheme:
@@ -52,7 +53,8 @@ def _is_real(value) -> bool:
 
 @dataclass(frozen=True)
 class HardwareOptions:
-    """What the emulated amplifier and sensors do; the defaults are an ideal loop.
+    """
+    What the emulated amplifier and sensors do; the defaults are an ideal loop.
 
     - ``torque_limit``: the amplifier saturates the commanded torque to ±limit (N·m).
     - ``encoder_resolution``: position is reported on a grid of this many rad per count
@@ -89,7 +91,8 @@ class HardwareOptions:
 
 
 def _dormand_prince_step(friction_rates, torque, inverse_mass, x, v, z, a1, r1, h):
-    """One Dormand–Prince 5(4) step of x' = v, v' = (u − f(v, z))/m, z' = r(v, z).
+    """
+    One Dormand–Prince 5(4) step of x' = v, v' = (u − f(v, z))/m, z' = r(v, z).
 
     ``friction_rates(v, z) -> (f, r)``; (a1, r1) are v', z' at the start. Returns the 5th-order
     state, v' and z' at its end (first-same-as-last) and the embedded error estimate (ex, ev, ez).
@@ -127,8 +130,10 @@ def _dormand_prince_step(friction_rates, torque, inverse_mass, x, v, z, a1, r1, 
 
 
 class _AdaptiveIntegrator:
-    """Error-controlled Dormand–Prince 5(4) over one sample, with an optional stop where the
-    velocity leaves a given direction. The step size is carried from sample to sample."""
+    """
+    Error-controlled Dormand–Prince 5(4) over one sample, with an optional stop where the
+    velocity leaves a given direction. The step size is carried from sample to sample.
+    """
 
     def __init__(self, mass: float, tolerance: float, deflection_weight: float):
         self.inverse_mass = 1.0 / mass
@@ -138,7 +143,8 @@ class _AdaptiveIntegrator:
         self.step_size = math.inf
 
     def advance(self, friction_rates, torque, x, v, z, duration, direction=0.0):
-        """Integrate for ``duration`` from (x, v, z) with the torque held.
+        """
+        Integrate for ``duration`` from (x, v, z) with the torque held.
 
         With ``direction`` = ±1.0 it stops where direction·v first reaches 0, with v = 0.0
         exactly. Returns (time of that stop, or None at the sample end; x, v, z).
@@ -178,8 +184,10 @@ class _AdaptiveIntegrator:
                            "steps: the dynamics are too stiff")
 
     def _locate_zero_velocity(self, friction_rates, torque, x, v, z, a1, r1, step, v_end):
-        """The fraction θ of an accepted step where the step's own velocity v(θ·step) is 0, and
-        x, z there. v(θ) is smooth because the friction branch is continued past zero."""
+        """
+        The fraction θ of an accepted step where the step's own velocity v(θ·step) is 0, and
+        x, z there. v(θ) is smooth because the friction branch is continued past zero.
+        """
         def state_after(fraction):
             return _dormand_prince_step(friction_rates, torque, self.inverse_mass,
                                         x, v, z, a1, r1, fraction * step)
@@ -241,7 +249,8 @@ class _StribeckDynamics:
 
 
 class ServoPlant:
-    """The emulated servo (1) with a friction law, sampled every ``sample_period`` seconds.
+    """
+    The emulated servo (1) with a friction law, sampled every ``sample_period`` seconds.
 
     ``step(torque)`` holds the torque (after saturation) for one sample and integrates to the
     next; ``position``, ``velocity`` and ``friction_force`` are the true values at the current
@@ -294,13 +303,18 @@ class ServoPlant:
 
     @property
     def friction_force(self) -> float:
-        """True friction at the current sample (in a stick phase: the reaction to the held torque)."""
+        """
+        True friction at the current sample (in a stick phase: the reaction to the held torque).
+        """
         return self._dynamics.force
 
     def step(self, torque: float) -> float:
-        """Hold ``torque`` (saturated to ±torque_limit) over one sample; returns the applied torque.
+        """
+        Hold ``torque`` (saturated to ±torque_limit) over one sample; returns the applied torque.
+
         Raises PlantTripped (position and velocity stay at the sample start) when the integration cannot
-        finish the sample or |ẋ| ends above ``hardware.velocity_limit``."""
+        finish the sample or |ẋ| ends above ``hardware.velocity_limit``.
+        """
         torque = float(torque)
         if not math.isfinite(torque):
             raise ValueError(f"torque must be finite, got {torque}")

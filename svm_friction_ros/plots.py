@@ -1,4 +1,5 @@
-"""PNG figures of a run in the manner of the paper's Figs. 1-12.
+"""
+PNG figures of a run in the manner of the paper's Figs. 1-12.
 
 Built on ``matplotlib.figure.Figure`` with the Agg canvas, not pyplot: no global state, no display
 needed, safe inside a ROS node or a test process.

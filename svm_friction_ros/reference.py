@@ -1,4 +1,5 @@
-"""Reference trajectories x_d(t) for the tracking controller (16).
+"""
+Reference trajectories x_d(t) for the tracking controller (16).
 
 Each reference returns ``(x_d, ẋ_d, ẍ_d)`` from ``sample(t)`` and states the bounds V_M and A_M of
 (6), which the stability conditions (19)-(20) need. Both references here are twice continuously
@@ -63,7 +64,8 @@ class Plateau:
 
 
 class VelocityStaircase:
-    """Constant-velocity plateaus in both directions, for identifying the friction curve.
+    """
+    Constant-velocity plateaus in both directions, for identifying the friction curve.
 
     With the PD loop settled on a plateau (ė = 0, ẍ = 0), (1) gives u = f(ẋ): each plateau yields
     one point of the steady-state friction map. The plateaus visit ``+v, −v`` for each level in

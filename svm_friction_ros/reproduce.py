@@ -1,4 +1,5 @@
-"""The paper's Section 4 offline: four closed-loop runs, their figures and their metrics table.
+"""
+The paper's Section 4 offline: four closed-loop runs, their figures and their metrics table.
 
 1. system 1 (Table 1 LuGre, m = 0.0022) under PD alone                       → Figs. 1-2
 2. system 1 under PD + SVM, the SVM fitted (C = 1e5, ε = 1e-4) on the (velocity, true friction)
@@ -65,7 +66,9 @@ def run_experiment(system: str, estimator=None, duration: float = 20.0) -> Traje
 
 
 def fit_friction_model(trajectory: Trajectory, decimate: int = 1) -> tuple[SplineSVR, int]:
-    """The SVR of (9)-(14) on the run's (true velocity, true friction) samples, as (8) prescribes."""
+    """
+    The SVR of (9)-(14) on the run's (true velocity, true friction) samples, as (8) prescribes.
+    """
     pairs = reduce_pairs(pairs_from_friction(trajectory.velocity, trajectory.friction),
                          decimate=decimate)
     model = SplineSVR(C=PAPER_C, epsilon=PAPER_EPSILON).fit(pairs.velocity, pairs.friction)
@@ -129,7 +132,7 @@ def write_outputs(result: Reproduction, out: Path, window=DEFAULT_WINDOW) -> dic
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("out/reproduction"),
                         help="folder for figures, metrics, trajectories and the model")
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per run")

@@ -1,4 +1,5 @@
-"""The offline closed loop: the same plant and controller objects the ROS nodes wrap.
+"""
+The offline closed loop: the same plant and controller objects the ROS nodes wrap.
 
 Sample k, in the order of the paced ROS loop (so both produce the same trajectory):
 

@@ -1,4 +1,5 @@
-"""Theorem 1 of the paper in numbers: conditions (19)-(20) and the error bound of (21)-(29);
+"""
+Theorem 1 of the paper in numbers: conditions (19)-(20) and the error bound of (21)-(29);
 and the sampled loop's own limit on the gains, which the continuous-time theorem does not see.
 
 With ρ = f̂ − f − m·ẍ_d bounded by λ4 = ε + m·A_M (18), the Lyapunov function
@@ -107,7 +108,8 @@ def stability_report(mass: float, epsilon: float, max_acceleration: float,
 
 def sampled_loop_spectral_radius(mass: float, kp: float, kd: float, period: float,
                                  delay_samples: int = 0) -> float:
-    """Spectral radius of the sampled PD loop on the inertia m·ẍ = u, the torque held over each
+    """
+    Spectral radius of the sampled PD loop on the inertia m·ẍ = u, the torque held over each
     sample (ZOH) and applied `delay_samples` samples late (0: the command answers the state of the
     sample it is applied after, as in the paced loop and fresh realtime commands). Below 1 the loop is
     stable; (19)-(20) only bound the gains from below, this bounds them from above — for

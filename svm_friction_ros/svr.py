@@ -1,4 +1,5 @@
-"""ε-SVR with the spline kernel (12) of Zheng, Su & Müller — kernel, QP solvers, fast predictor,
+"""
+ε-SVR with the spline kernel (12) of Zheng, Su & Müller — kernel, QP solvers, fast predictor,
 model file.  ROS-free: numpy, scipy, clarabel, osqp.
 
 The kernel and the velocity offset
@@ -74,15 +75,18 @@ DEFAULT_TOL = {"sparse": {"clarabel": 1e-9, "osqp": 1e-8},
 
 
 class ModelFileError(ValueError):
-    """A model file that is missing, unreadable, corrupt, of another format or version, or
-    inconsistent.  The message names the file and the problem."""
+    """
+    A model file that is missing, unreadable, corrupt, of another format or version, or
+    inconsistent.  The message names the file and the problem.
+    """
 
 
 # ----------------------------------------------------------------------------------------------
 # kernel
 
 def spline_kernel(a, b=None, *, negative: str = "extend") -> np.ndarray:
-    """Gram matrix ``K[i, j] = k(a_i, b_j)`` of the spline kernel (12).
+    """
+    Gram matrix ``K[i, j] = k(a_i, b_j)`` of the spline kernel (12).
 
     For inputs ≥ 0 this is (12) exactly, ``1 + x·y + ½·x·y·min − ⅙·min³``, which equals
     ``1 + x·y + ∫₀^∞ (x−t)₊(y−t)₊ dt`` and is positive semi-definite.  ``negative`` says what to do
@@ -108,8 +112,10 @@ def spline_kernel(a, b=None, *, negative: str = "extend") -> np.ndarray:
 
 
 def _representer(knots, weights, s):
-    """``h(s) = Σ_j w_j k(z_j, s)`` and ``h'(s)`` for sorted knots ``z_j ≥ 0`` (the PSD kernel),
-    in O((n + len(s)) log n) by prefix sums — the paper's form (14) without an l × l matrix."""
+    """
+    ``h(s) = Σ_j w_j k(z_j, s)`` and ``h'(s)`` for sorted knots ``z_j ≥ 0`` (the PSD kernel),
+    in O((n + len(s)) log n) by prefix sums — the paper's form (14) without an l × l matrix.
+    """
     z = np.asarray(knots, float)
     w = np.asarray(weights, float)
     s = np.asarray(s, float)
@@ -196,8 +202,12 @@ def _whitening(delta):
 
 
 def _solve_sparse(knots, inv, y, C, eps, backend, tol, max_iter):
-    """Primal (9) in the state-space form.  knots[0] == 0 with state fixed at 0; inv maps samples
-    to knots.  Returns b, w1, knot values g and slopes dg (incl. knot 0), α, α*, status."""
+    """
+    Primal (9) in the state-space form.
+
+    knots[0] == 0 with state fixed at 0; inv maps samples to knots.  Returns b, w1, knot values g
+    and slopes dg (incl. knot 0), α, α*, status.
+    """
     m = len(knots) - 1
     n = len(y)
     delta = np.diff(knots)
@@ -291,7 +301,8 @@ def _as_1d(X, name):
 
 
 class SplineSVR:
-    """ε-SVR (9)/(11) with the spline kernel (12), scikit-learn style.
+    """
+    ε-SVR (9)/(11) with the spline kernel (12), scikit-learn style.
 
     Parameters
     ----------
@@ -491,8 +502,10 @@ class SplineSVR:
         return out
 
     def predict_one(self, v: float) -> float:
-        """f̂(v) for one velocity: a bisection in the knots and a cubic — O(log n), plain Python
-        floats (about a microsecond)."""
+        """
+        f̂(v) for one velocity: a bisection in the knots and a cubic — O(log n), plain Python
+        floats (about a microsecond).
+        """
         s = float(v) + self._off
         i = bisect_right(self._k, s) - 1
         if 0 <= i < self._n_int:
@@ -503,8 +516,10 @@ class SplineSVR:
         return f + slope * (s - z)
 
     def decision_function_paper(self, X) -> np.ndarray:
-        """The paper's form (14), ``Σ_i (α*_i − α_i) k(x_i, x) + b̄``, over the support vectors
-        (kernel (12) on shifted inputs, PSD extension below 0) — a reference for ``predict``."""
+        """
+        The paper's form (14), ``Σ_i (α*_i − α_i) k(x_i, x) + b̄``, over the support vectors
+        (kernel (12) on shifted inputs, PSD extension below 0) — a reference for ``predict``.
+        """
         self._check_fitted()
         s = _as_1d(X, "X") + self.offset_
         zs = self.support_vectors_ + self.offset_
@@ -547,8 +562,12 @@ class SplineSVR:
         }
 
     def save(self, path, overwrite: bool = False) -> Path:
-        """Write the model file (JSON, UTF-8).  Refuses to replace an existing file unless
-        ``overwrite``; the file appears complete or not at all (written aside, then renamed)."""
+        """
+        Write the model file (JSON, UTF-8).
+
+        Refuses to replace an existing file unless ``overwrite``; the file appears complete or not
+        at all (written aside, then renamed).
+        """
         path = Path(path)
         if path.exists() and not overwrite:
             raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")

@@ -66,8 +66,10 @@ class TrainingReport:
 
 def train(pairs: Pairs, C: float = 1e5, epsilon: float = 1e-4, bins: int = 0,
           decimate: int = 1) -> tuple[SplineSVR, TrainingReport]:
-    """Reduce the pairs as asked, fit, and report the error both on what was fitted and on every
-    extracted pair, so the cost of binning or decimation is visible."""
+    """
+    Reduce the pairs as asked, fit, and report the error both on what was fitted and on every
+    extracted pair, so the cost of binning or decimation is visible.
+    """
     used = reduce_pairs(pairs, bins=bins, decimate=decimate)
     started = time.perf_counter()
     model = SplineSVR(C=C, epsilon=epsilon).fit(used.velocity, used.friction)

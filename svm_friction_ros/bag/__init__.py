@@ -1,4 +1,5 @@
-"""rosbag2-format MCAP bags written and read with the mcap library (no ROS needed).
+"""
+rosbag2-format MCAP bags written and read with the mcap library (no ROS needed).
 
     from svm_friction_ros.bag import BagReader
     with BagReader("out/run1") as bag:                 # bag folder or .mcap file

@@ -1,4 +1,5 @@
-"""Full message definitions for `ros2msg` schemas, concatenated the way rosbag2 writes them.
+"""
+Full message definitions for `ros2msg` schemas, concatenated the way rosbag2 writes them.
 
 rosbag2_storage_mcap stores, per type, the type's own `.msg` text followed by every type it
 depends on (recursively, each once, depth first in sorted order), each introduced by an
@@ -40,7 +41,9 @@ def share_directories() -> list[Path]:
 
 
 def split_type_name(type_name: str) -> tuple[str, str]:
-    """("sensor_msgs", "JointState") from "sensor_msgs/msg/JointState" or "sensor_msgs/JointState"."""
+    """
+    ("sensor_msgs", "JointState") from "sensor_msgs/msg/JointState" or "sensor_msgs/JointState".
+    """
     match = _TYPE_NAME.match(type_name)
     if match is None:
         raise DefinitionNotFoundError(f"not a message type name: {type_name!r}")

@@ -13,7 +13,8 @@ JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 
 @dataclass(frozen=True)
 class JointStateSeries:
-    """One joint of a JointState topic, one row per message in log-time order.
+    """
+    One joint of a JointState topic, one row per message in log-time order.
 
     `stamp` is the header stamp in seconds (the sample time the publisher assigned), `log_time`
     the recorder's receive time in ns. A field a message left empty is NaN.
@@ -31,8 +32,10 @@ class JointStateSeries:
 
 
 def read_joint_states(bag: BagReader | Path | str, topic: str, joint: int = 0) -> JointStateSeries:
-    """Decode every message of `topic` (needs rclpy); BagError if the topic is absent or not a
-    JointState."""
+    """
+    Decode every message of `topic` (needs rclpy); BagError if the topic is absent or not a
+    JointState.
+    """
     if not isinstance(bag, BagReader):
         with BagReader(Path(bag)) as reader:
             return read_joint_states(reader, topic, joint)

@@ -1,4 +1,5 @@
-"""rosbag2 `metadata.yaml` (version 9, as ROS 2 Jazzy writes it) and the QoS profile records in it.
+"""
+rosbag2 `metadata.yaml` (version 9, as ROS 2 Jazzy writes it) and the QoS profile records in it.
 
 Jazzy's metadata version 9 stores `offered_qos_profiles` as a YAML list of profiles with policy
 names (`keep_last`, `reliable`, ...); the MCAP channel metadata holds the same list dumped to a
@@ -78,7 +79,9 @@ def normalize_qos_profile(profile: dict) -> dict:
 
 
 def dump_qos_profiles(profiles: list[dict]) -> str:
-    """The `offered_qos_profiles` MCAP channel-metadata string (a YAML list, as rosbag2 dumps it)."""
+    """
+    The `offered_qos_profiles` MCAP channel-metadata string (a YAML list, as rosbag2 dumps it).
+    """
     if not profiles:
         return ""
     return yaml.safe_dump(list(profiles), sort_keys=False, default_flow_style=False).rstrip("\n")
@@ -166,7 +169,9 @@ class BagMetadata:
         return yaml.safe_dump(record, sort_keys=False, default_flow_style=False)
 
     def write(self, bag_dir: Path) -> Path:
-        """Write `<bag_dir>/metadata.yaml` through a temporary file, so it is never half written."""
+        """
+        Write `<bag_dir>/metadata.yaml` through a temporary file, so it is never half written.
+        """
         path = Path(bag_dir) / METADATA_FILE
         partial = path.with_name(path.name + ".partial")
         partial.write_text(self.to_yaml(), encoding="utf-8")

@@ -1,4 +1,5 @@
-"""The few places where bags meet rclpy: message classes, CDR decoding, QoS conversions.
+"""
+The few places where bags meet rclpy: message classes, CDR decoding, QoS conversions.
 
 Imported only by the nodes and by `BagReader.decoded`, so the rest of `bag` needs no ROS.
 QoS adaptation follows rosbag2: the recorder requests what every publisher offers (reliable
@@ -30,10 +31,12 @@ def _is_interface_package(package: str) -> bool:
 
 @lru_cache(maxsize=None)
 def message_class(type_name: str):
-    """The Python class of "pkg/msg/Type"; LookupError when its package is not installed.
+    """
+    The Python class of "pkg/msg/Type"; LookupError when its package is not installed.
 
     Type names come from bags and from the graph, so only packages the ament index lists as
-    interface packages are imported: a name in a bag never makes an arbitrary module run."""
+    interface packages are imported: a name in a bag never makes an arbitrary module run.
+    """
     try:
         package, name = split_type_name(type_name)
         if not _is_interface_package(package):

@@ -1,4 +1,5 @@
-"""Reading rosbag2 MCAP bags (a bag folder or a single .mcap file), refusing bad ones clearly.
+"""
+Reading rosbag2 MCAP bags (a bag folder or a single .mcap file), refusing bad ones clearly.
 
 Every problem (missing, empty, truncated, corrupt, not a rosbag2 MCAP, a topic that is not in
 the bag) raises `BagError`, a `ValueError` whose message names the file or topic, so command
@@ -67,7 +68,8 @@ def find_bag_file(path: Path) -> tuple[Path, Path]:
 
 
 class BagReader:
-    """An open bag. `topics` maps name -> TopicInfo (type, QoS offered, message count).
+    """
+    An open bag. `topics` maps name -> TopicInfo (type, QoS offered, message count).
 
     Chunk CRCs are checked on every read when `validate_crcs` (the default).
     """
@@ -171,7 +173,9 @@ class BagReader:
             yield message, deserialize(message.data, message.type)
 
     def verify(self) -> int:
-        """Read the whole file, checking every CRC (chunks, data section); returns messages seen."""
+        """
+        Read the whole file, checking every CRC (chunks, data section); returns messages seen.
+        """
         count = 0
         try:
             with open(self.path, "rb") as stream:

@@ -1,4 +1,5 @@
-"""Making a bag whole again after its recorder was killed (SIGKILL, power loss of the process).
+"""
+Making a bag whole again after its recorder was killed (SIGKILL, power loss of the process).
 
 Such a file ends inside or after its last chunk, with no summary, indexes or footer, and the
 bag folder has no metadata.yaml. The mcap library's streaming reader recovers every record up

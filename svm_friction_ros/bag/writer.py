@@ -1,4 +1,5 @@
-"""Writing rosbag2 bags: one chunked, compressed, indexed MCAP file plus metadata.yaml.
+"""
+Writing rosbag2 bags: one chunked, compressed, indexed MCAP file plus metadata.yaml.
 
 The MCAP follows rosbag2_storage_mcap: profile `ros2`, one `ros2msg` schema per type (the full
 definition), one `cdr` channel per topic carrying `offered_qos_profiles` and `topic_type_hash`
@@ -35,7 +36,8 @@ def bag_file_name(bag_dir: Path) -> str:
 
 
 class _UnbufferedFile:
-    """A write-only file whose writes go straight to the OS, so each chunk survives a SIGKILL.
+    """
+    A write-only file whose writes go straight to the OS, so each chunk survives a SIGKILL.
 
     The mcap Writer would wrap a raw file in a BufferedWriter; this object is not a RawIOBase,
     so it is used as is. The Writer only calls `write` and `tell`.
@@ -96,8 +98,12 @@ class McapBagFile:
 
     def add_topic(self, name: str, type_name: str, offered_qos_profiles: list[dict] = (),
                   type_description_hash: str = "", definition: str | None = None) -> int:
-        """Register a topic; returns the channel id for `write`. `definition` defaults to the
-        full `.msg` text found on this machine (empty if none is found, raw bytes still kept)."""
+        """
+        Register a topic; returns the channel id for `write`.
+
+        `definition` defaults to the full `.msg` text found on this machine (empty if none is
+        found, raw bytes still kept).
+        """
         if type_name not in self._schema_ids:
             if definition is None:
                 try:
@@ -147,7 +153,9 @@ class McapBagFile:
                            duration_ns=(max(lasts) - start) if lasts else 0)
 
     def close(self) -> BagMetadata:
-        """Write the last chunk, the rosbag2 metadata record, summary and indexes; close the file."""
+        """
+        Write the last chunk, the rosbag2 metadata record, summary and indexes; close the file.
+        """
         if self.closed:
             return self.metadata()
         metadata = self.metadata()
@@ -159,7 +167,8 @@ class McapBagFile:
 
 
 class BagWriter(McapBagFile):
-    """A rosbag2 bag folder `<bag>/` holding `<bag>_0.mcap`; `close` adds `metadata.yaml`.
+    """
+    A rosbag2 bag folder `<bag>/` holding `<bag>_0.mcap`; `close` adds `metadata.yaml`.
 
     The folder must not exist yet unless `overwrite` (then an existing bag in it is replaced),
     and its parent must be writable: both are checked here, before anything is recorded.
