@@ -1,4 +1,5 @@
-"""How long until an observer that exists before the loop starts sees the plant's publisher.
+"""
+How long until an observer that exists before the loop starts sees the plant's publisher.
 
 The ROS tests watch the loop from an rclpy node in the test process, created before the node
 processes; this measures, per run, the time from starting the plant process to the moment that

@@ -1,4 +1,5 @@
-"""Plant speed and accuracy on the paper's PD run (x_d = sin t, kp = 5, kd = 1, 1 ms samples).
+"""
+Plant speed and accuracy on the paper's PD run (x_d = sin t, kp = 5, kd = 1, 1 ms samples).
 
 For both systems: µs per sample of ``ServoPlant`` (closed loop, PD law included) at three
 integrator tolerances, and the baselines measured in the same run — the solve_ivp references of
@@ -52,8 +53,10 @@ def euler_positions(samples):
 
 
 def best_of(repeats, run, *args):
-    """The result of ``run(*args)`` and its fastest time over ``repeats`` calls (the machine is
-    shared)."""
+    """
+    The result of ``run(*args)`` and its fastest time over ``repeats`` calls (the machine is
+    shared).
+    """
     results = [timed(run, *args) for _ in range(repeats)]
     return results[0][0], min(seconds for _, seconds in results)
 

@@ -1,4 +1,5 @@
-"""How late the player publishes a 1 kHz bag on a loaded machine: normal scheduling against
+"""
+How late the player publishes a 1 kHz bag on a loaded machine: normal scheduling against
 SCHED_FIFO (`realtime_priority`).
 
 A bag of --duration seconds of /servo/state at 1 kHz is replayed into a recorder node (the

@@ -1,4 +1,5 @@
-"""Recorder throughput: N topics of JointState at 1 kHz into recorder_node, published vs recorded.
+"""
+Recorder throughput: N topics of JointState at 1 kHz into recorder_node, published vs recorded.
 
 The publisher is the test publisher of test/test_recorder.py (reliable, starts once the recorder
 has matched, so every message published is one the recorder must hold). Figures: messages lost,

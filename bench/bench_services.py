@@ -1,4 +1,5 @@
-"""Are parameter services, the 1 Hz diagnostics and the commands served in every clock mode?
+"""
+Are parameter services, the 1 Hz diagnostics and the commands served in every clock mode?
 
 The requirement: in every clock mode, with the loop running and with two CPU-bound processes
 competing, a persistent rclpy parameter client gets its answers within 0.2 s at p99 and never
@@ -144,8 +145,10 @@ def cpu_hogs(processes: Processes) -> list[subprocess.Popen]:
 
 
 def cli_environment(env: dict) -> dict:
-    """The nodes' environment + what `source <venv>/opt/ros2-cli/setup.bash` adds, read back
-    from bash (nothing of it guessed), with AMENT_PREFIX_PATH naming the venv."""
+    """
+    The nodes' environment + what `source <venv>/opt/ros2-cli/setup.bash` adds, read back
+    from bash (nothing of it guessed), with AMENT_PREFIX_PATH naming the venv.
+    """
     shell = dict(env, AMENT_PREFIX_PATH=sys.prefix, VIRTUAL_ENV=sys.prefix,
                  PATH=f"{Path(sys.prefix) / 'bin'}{os.pathsep}{env.get('PATH', '')}")
     return sourced_environment(shell, ROS2_CLI_SETUP)
@@ -153,11 +156,13 @@ def cli_environment(env: dict) -> dict:
 
 def ros2_param_get(processes: Processes, env: dict, node: str, name: str, stop,
                    verb_timeout: float, daemon: bool = False) -> dict:
-    """One `ros2 param get` (--no-daemon unless `daemon`): wall time; the verb's own CPU time (user + system of all
+    """
+    One `ros2 param get` (--no-daemon unless `daemon`): wall time; the verb's own CPU time (user + system of all
     its threads, from wait4); of its main thread the time on a CPU and waiting for one (the run
     queue, /proc/<pid>/schedstat, last read ≤ 20 ms before it exited), so that the rest, the
     time it slept, is the verb's fixed 2 × 0.5 s discovery spins plus waiting for discovery and
-    for the answer; exit status and output. Ends early when `stop()` says a node has exited."""
+    for the answer; exit status and output. Ends early when `stop()` says a node has exited.
+    """
     started = time.monotonic()
     output = tempfile.TemporaryFile()
     timeout = ["--timeout", f"{verb_timeout:g}"] if verb_timeout > 0 else []
@@ -230,8 +235,10 @@ class NodeWatch:
 # --- the bench's own ROS nodes ------------------------------------------------------------------
 
 class Bench:
-    """This process on the graph: a client node with its own executor, spun only while a call
-    is pending, and a diagnostics node spun by a thread of its own."""
+    """
+    This process on the graph: a client node with its own executor, spun only while a call
+    is pending, and a diagnostics node spun by a thread of its own.
+    """
 
     def __init__(self, domain_id: int):
         import rclpy
@@ -294,9 +301,11 @@ class Bench:
     # --- parameter clients -------------------------------------------------------------------
 
     def connect(self, deadline: float, alive) -> dict:
-        """Fresh get_parameters clients for the nodes just started; wait until discovered, then
+        """
+        Fresh get_parameters clients for the nodes just started; wait until discovered, then
         until each has answered once (a request sent right after discovery can be lost, so one
-        is sent again every 2 s while none is answered). Returns the seconds each took."""
+        is sent again every 2 s while none is answered). Returns the seconds each took.
+        """
         from rcl_interfaces.srv import GetParameters
 
         for client in self.clients.values():
@@ -331,10 +340,12 @@ class Bench:
             raise RuntimeError(f"timed out waiting for {what}")
 
     def call_for(self, duration: float, interval: float, give_up: float, stop) -> dict:
-        """Each node: a get_parameters request every `interval` s on a fixed grid (the next one
+        """
+        Each node: a get_parameters request every `interval` s on a fixed grid (the next one
         once the previous is answered or given up), for `duration` s, or until `stop()` says a
         node has exited (requests then pending are counted as such, not as given up). Latency =
-        send → the response's future completing in this executor."""
+        send → the response's future completing in this executor.
+        """
         from rcl_interfaces.srv import GetParameters
 
         now = begin = time.monotonic()
@@ -474,9 +485,11 @@ class VariantNodes:
 
 def run_variant(variant: str, round_: int, loaded_first: bool, bench: Bench, processes: Processes,
                 env: dict, cli_env: dict, args, folder: Path) -> list[dict]:
-    """Start the variant's nodes, measure an unloaded and a loaded phase (in the given order),
+    """
+    Start the variant's nodes, measure an unloaded and a loaded phase (in the given order),
     stop the nodes. A node that exits ends its phase there (what was measured up to then is
-    kept, and the exit recorded); the nodes are then started afresh for the other phase."""
+    kept, and the exit recorded); the nodes are then started afresh for the other phase.
+    """
     shutil.rmtree(folder, ignore_errors=True)              # this bench's own output of a former run
     folder.mkdir(parents=True)
     phases, of_start, nodes, starts = [], [], None, 0
@@ -617,9 +630,11 @@ def median(values) -> float:
 
 
 def summarize(phases: list[dict], variants: list[str]) -> dict:
-    """Pool each (variant, load) over the rounds; ratios and differences against the idle
+    """
+    Pool each (variant, load) over the rounds; ratios and differences against the idle
     baseline under the same load. Phases cut short by a node's exit are pooled as far as they
-    went; the exits are listed with the entry."""
+    went; the exits are listed with the entry.
+    """
     summary = {}
     for variant in variants:
         for loaded in (False, True):

@@ -1,4 +1,5 @@
-"""How long does a node take to exit on SIGINT while something subscribes to it?
+"""
+How long does a node take to exit on SIGINT while something subscribes to it?
 
 A stopping node waits (at most 5 s) until its reliable publishers' last samples are acknowledged,
 so that a recorder gets the end of the run. A reader acknowledges only when the writer sends a
@@ -48,7 +49,7 @@ def stop_time(executable: str, profile: Path, logs: Path) -> float:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument("--runs", type=int, default=6, help="runs per profile and node, alternating")
     parser.add_argument("--logs", type=Path, default=Path("/tmp/bench_shutdown"))
     args = parser.parse_args()

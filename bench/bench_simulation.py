@@ -1,4 +1,5 @@
-"""Offline simulation speed: 20 s of the paper's experiment per run (issue 5 target: ≤ 2 s).
+"""
+Offline simulation speed: 20 s of the paper's experiment per run (issue 5 target: ≤ 2 s).
 
 Baseline, measured in the same run: the plant stepping alone through the torque sequence the
 closed loop produced, i.e. the same physics without the controller, the SVR and the logging. The

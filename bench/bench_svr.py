@@ -1,4 +1,5 @@
-"""SVR benchmark: fit time and peak memory of the sparse primal against the dense dual (OSQP),
+"""
+SVR benchmark: fit time and peak memory of the sparse primal against the dense dual (OSQP),
 scikit-learn's libsvm (precomputed kernel) with its objective, the OSQP back end and an
 un-whitened state-space form on the same data, and the predict_one latency.
 
@@ -54,8 +55,12 @@ def rss_mb():
 
 
 def child(kind, n, solver, backend, trace=False):
-    """One fit in this (fresh) process; prints a JSON line.  tracemalloc is off unless asked:
-    measured, it triples the fit's CPU time (the solver bindings allocate many small objects)."""
+    """
+    One fit in this (fresh) process; prints a JSON line.
+
+    tracemalloc is off unless asked: measured, it triples the fit's CPU time (the solver bindings
+    allocate many small objects).
+    """
     v, y = dataset(kind, n)
     base = rss_mb()
     if trace:
@@ -90,8 +95,10 @@ def run_child(kind, n, solver="sparse", backend=None, timeout=900, trace=False, 
 
 
 def sklearn_reference(v, y):
-    """libsvm with the precomputed spline kernel on shifted velocities; its objective both as
-    the primal (9) of the function it returns and as -(11) of its dual coefficients."""
+    """
+    libsvm with the precomputed spline kernel on shifted velocities; its objective both as
+    the primal (9) of the function it returns and as -(11) of its dual coefficients.
+    """
     from sklearn.svm import SVR
     z = v - v.min()
     K = spline_kernel(z, z)
@@ -109,8 +116,10 @@ def sklearn_reference(v, y):
 
 
 def unwhitened_clarabel(v, y):
-    """The state-space primal with the increments' precision Q(Δ)⁻¹ (~12/Δ³) in the Hessian
-    instead of whitened variables — the form the module does not use, measured here."""
+    """
+    The state-space primal with the increments' precision Q(Δ)⁻¹ (~12/Δ³) in the Hessian
+    instead of whitened variables — the form the module does not use, measured here.
+    """
     import clarabel
     import scipy.sparse as sp
     s = v - v.min()
@@ -169,9 +178,11 @@ def latency(model, n_calls=100_000):
 
 
 def thread_counts(sizes):
-    """The Clarabel fits (sparse primal; dense dual with backend="clarabel") in fresh processes
+    """
+    The Clarabel fits (sparse primal; dense dual with backend="clarabel") in fresh processes
     with RAYON_NUM_THREADS = 1, 2, 4, 8: time, and whether objective, intercept and dual_coef_
-    are bitwise those of the 1-thread run (else how far apart)."""
+    are bitwise those of the 1-thread run (else how far apart).
+    """
     print("\n## Clarabel fits against RAYON_NUM_THREADS, fresh process per fit")
     print(f"{'samples':>8} {'solver':<16} {'threads':>7} {'fit s':>7} {'CPU s':>6} "
           f"{'objective':>20} {'bitwise':>7} {'obj rel':>8} {'b diff':>8}")

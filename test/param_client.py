@@ -1,4 +1,5 @@
-"""Standard parameter services of a running node, with the clients made once.
+"""
+Standard parameter services of a running node, with the clients made once.
 
 `RosProbe.set_parameters` makes a new client per call and waits for it to be discovered; a
 fuzz run makes hundreds of calls, so these clients are created (and discovered) once per node.
@@ -14,7 +15,9 @@ from rclpy.parameter import Parameter, parameter_value_to_python
 
 
 def parameter(name: str, value) -> Parameter:
-    """A Parameter whose ROS type follows the Python value; `(Parameter.Type, value)` forces one."""
+    """
+    A Parameter whose ROS type follows the Python value; `(Parameter.Type, value)` forces one.
+    """
     if isinstance(value, tuple) and len(value) == 2 and isinstance(value[0], Parameter.Type):
         return Parameter(name, value[0], value[1])
     return Parameter(name, value=value)

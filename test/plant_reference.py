@@ -1,4 +1,5 @@
-"""Independent references for the plant: the paper's equations written out again and integrated
+"""
+Independent references for the plant: the paper's equations written out again and integrated
 by ``scipy.integrate.solve_ivp`` at tight tolerances, sample by sample with the torque held.
 
 Shared by ``test_plant.py`` and ``bench/bench_plant.py``; nothing here uses the package's code.
@@ -40,8 +41,10 @@ def lugre_rhs(_t, state, torque, parameters):
 
 
 def lugre_closed_loop(samples, period=1e-3, controller=paper_pd_torque, parameters=TABLE1):
-    """States (x, ẋ, z) at every sample of the Table 1 system under ``controller``, integrated by
-    Radau one held-torque sample at a time; an array of shape (samples + 1, 3)."""
+    """
+    States (x, ẋ, z) at every sample of the Table 1 system under ``controller``, integrated by
+    Radau one held-torque sample at a time; an array of shape (samples + 1, 3).
+    """
     state = np.zeros(3)
     states = [state]
     for k in range(samples):
@@ -66,8 +69,10 @@ def stribeck_slip_rhs(_t, state, torque, direction):
 
 
 def stribeck_sample(state, torque, t0, period):
-    """One held-torque sample of the Table 2 system: stick while −fs⁻ ≤ u ≤ fs⁺ at rest, else slip
-    by solve_ivp (DOP853) with a terminal event at ẋ = 0, then decide again at that instant."""
+    """
+    One held-torque sample of the Table 2 system: stick while −fs⁻ ≤ u ≤ fs⁺ at rest, else slip
+    by solve_ivp (DOP853) with a terminal event at ẋ = 0, then decide again at that instant.
+    """
     x, v = state
     t = t0
     while t < t0 + period:
@@ -94,8 +99,10 @@ def stribeck_sample(state, torque, t0, period):
 
 
 def stribeck_closed_loop(samples, period=1e-3, controller=paper_pd_torque):
-    """States (x, ẋ) at every sample of the Table 2 system under ``controller``; an array of
-    shape (samples + 1, 2)."""
+    """
+    States (x, ẋ) at every sample of the Table 2 system under ``controller``; an array of
+    shape (samples + 1, 2).
+    """
     state = (0.0, 0.0)
     states = [state]
     for k in range(samples):
@@ -114,8 +121,10 @@ class HeldTorqueRun:
 
 
 def stribeck_hold_torque(state, torque, samples, period):
-    """The Table 2 system under one torque held for ``samples`` periods, integrated in one
-    sweep (not sample by sample): slip phases by solve_ivp with a terminal event at ẋ = 0."""
+    """
+    The Table 2 system under one torque held for ``samples`` periods, integrated in one
+    sweep (not sample by sample): slip phases by solve_ivp with a terminal event at ẋ = 0.
+    """
     times = np.arange(samples + 1) * period
     positions, velocities = np.empty(samples + 1), np.empty(samples + 1)
     x, v = state

@@ -1,4 +1,5 @@
-"""Bad messages straight onto the loop topics of running nodes, with exact bookkeeping.
+"""
+Bad messages straight onto the loop topics of running nodes, with exact bookkeeping.
 
 Controller: hypothesis draws sequences of states — good ones, NaN/±inf positions and velocities,
 empty and wrong-length arrays, stale (repeated or older) stamps, far-future stamps (more than
@@ -40,9 +41,11 @@ RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class ControllerContract:
-    """What the controller must do with each state: the order of the checks is shape, then
+    """
+    What the controller must do with each state: the order of the checks is shape, then
     finiteness, then 'after the last answered stamp' and 'not too far after it', then a finite
-    torque."""
+    torque.
+    """
 
     def __init__(self):
         self.law = PDSVMController(5.0, 1.0, SineReference(1.0, 1.0, 0.0))
@@ -158,9 +161,11 @@ def test_every_bad_state_is_counted_and_only_good_ones_get_their_exact_torque(co
 
 
 def test_a_burst_of_bad_states_is_counted_but_logged_throttled(controller):
-    """400 bad states at 1 kHz: counted (keep-last 10 may drop a few of a burst when the
+    """
+    400 bad states at 1 kHz: counted (keep-last 10 may drop a few of a burst when the
     loaded machine stalls the controller, never more than were sent), at most one warning a
-    second; and the next good state is answered."""
+    second; and the next good state is answered.
+    """
     warnings_before = controller.node.output().count(" ignored (")
     before = controller.counts_reported()
     started = time.monotonic()
@@ -202,13 +207,15 @@ def test_bad_commands_are_applied_as_zero_torque_counted_and_logged_throttled(tm
         probe.spin_until(lambda: publisher.get_subscription_count() > 0 and states, STARTUP, "plant up")
 
         def answer(effort, samples, every=1):
-            """Answer the newest state with `effort` at most once every `every` plant samples
+            """
+            Answer the newest state with `effort` at most once every `every` plant samples
             and every `every` ms, until `samples` more of the plant's states have come. Paced by
             the plant's samples, not by wall time alone: on a loaded machine the realtime plant
             falls far short of 1 kHz (measured: 250-600 Hz with other suites running); commands
             at a wall-clock pace then overflow its keep-last-10 command queue, and a stretch of
             wall time holds too few samples. (The ms bound keeps a probe that works off a
-            backlog of states from sending a burst.)"""
+            backlog of states from sending a burst.)
+            """
             sent, newest = 0, stamp_ns(states[-1])
             end, next_sample, next_time = newest + samples * 1_000_000, newest, 0.0
             deadline = time.monotonic() + 60.0

@@ -1,4 +1,5 @@
-"""Property-based parameter fuzzing against a RUNNING realtime plant and controller.
+"""
+Property-based parameter fuzzing against a RUNNING realtime plant and controller.
 
 Hypothesis draws sets of bad values — NaN, ±inf, negative, zero, out-of-range and huge numbers,
 wrong types (string or bool for a double, int arrays, double arrays, strings for choices), unknown
@@ -80,8 +81,10 @@ READ_ONLY_PLANT = {"system": st.sampled_from(["lugre", "stribeck", "lugre_nomina
 
 
 def out_of_range(low, high):
-    """Outside [low, high] by more than rclpy's relative tolerance at the edges (1e-6: values
-    that close to a bound count as on it)."""
+    """
+    Outside [low, high] by more than rclpy's relative tolerance at the edges (1e-6: values
+    that close to a bound count as on it).
+    """
     if low > 0.0:
         below = st.one_of(NOT_POSITIVE, st.floats(min_value=0.0, max_value=low * (1 - 1e-5),
                                                   exclude_min=True))

@@ -1,4 +1,6 @@
-"""Training pairs from logs: each source recovers a known friction law from signals built with it."""
+"""
+Training pairs from logs: each source recovers a known friction law from signals built with it.
+"""
 import numpy as np
 import pytest
 

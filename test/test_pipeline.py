@@ -1,5 +1,7 @@
-"""The README's main job, short: PD run recorded, trainer on that bag, PD + SVM recorded, the
-system-1 model reused on system 2, the report from the four bags — all as real processes."""
+"""
+The README's main job, short: PD run recorded, trainer on that bag, PD + SVM recorded, the
+system-1 model reused on system 2, the report from the four bags — all as real processes.
+"""
 import subprocess
 import sys
 from pathlib import Path

@@ -1,5 +1,7 @@
-"""The emulated servo against independent references (solve_ivp on the paper's equations written
-out again in plant_reference.py), the stick logic of the set-valued law, and the hardware options."""
+"""
+The emulated servo against independent references (solve_ivp on the paper's equations written
+out again in plant_reference.py), the stick logic of the set-valued law, and the hardware options.
+"""
 import math
 
 import numpy as np
@@ -14,8 +16,10 @@ FS_POS, FS_NEG = 0.5735, 0.5123  # Table 2 stiction levels
 
 
 def run_closed_loop(plant, samples, controller=ref.paper_pd_torque):
-    """Per-sample arrays (position, velocity, friction, torque) of the plant under ``controller``,
-    sample 0 being the initial state."""
+    """
+    Per-sample arrays (position, velocity, friction, torque) of the plant under ``controller``,
+    sample 0 being the initial state.
+    """
     rows = [(plant.position, plant.velocity, plant.friction_force, 0.0)]
     for _ in range(samples):
         torque = plant.step(controller(plant.time, plant.position, plant.velocity))
@@ -93,8 +97,10 @@ def test_stribeck_breaks_away_in_the_direction_of_the_torque(torque, direction):
 
 
 def test_stribeck_breakaway_with_a_stiff_viscous_term_settles_without_sign_errors():
-    """b = 10⁴ makes v' = −b/m·v a 4·10⁶ 1/s mode; the breakaway still leaves rest forwards and
-    settles on v* = Δu / (b − (fs − fc)/vs)."""
+    """
+    b = 10⁴ makes v' = −b/m·v a 4·10⁶ 1/s mode; the breakaway still leaves rest forwards and
+    settles on v* = Δu / (b − (fs − fc)/vs).
+    """
     plant = ServoPlant(ref.TABLE2_MASS, friction_from_parameters("stribeck", {"b_pos": 1e4}))
     excess = 1e-4
     _, velocity, _ = run_constant_torque(plant, FS_POS + excess, 20)
@@ -238,8 +244,10 @@ def test_plant_arguments_are_validated(arguments):
 
 
 def test_over_speed_trips_the_drive_at_the_first_sample_above_the_limit():
-    """A constant 1 N·m accelerates the Table 1 plant by ~450 rad/s²: the sample that ends above
-    velocity_limit is refused, and the plant keeps the last state within the limit."""
+    """
+    A constant 1 N·m accelerates the Table 1 plant by ~450 rad/s²: the sample that ends above
+    velocity_limit is refused, and the plant keeps the last state within the limit.
+    """
     limit = 2.0
     plant = ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1(), hardware=HardwareOptions(velocity_limit=limit))
     free = ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1(), hardware=HardwareOptions(velocity_limit=math.inf))

@@ -1,4 +1,5 @@
-"""Security: discovery limited to this host, files that hold data and never code, and nothing a
+"""
+Security: discovery limited to this host, files that hold data and never code, and nothing a
 bag contains used as a path outside the folders the user named.
 
 - the main command (`python -m svm_friction_ros.launch`) gives every node it starts
@@ -173,8 +174,10 @@ def yaml_payload(marker: Path) -> str:
 
 
 def assert_bag_refused_unrun(bag: Path, names: str, marker: Path, work: Path) -> None:
-    """The reader, bag_report and the trainer all refuse `bag` with a message naming `names`,
-    and the payload never ran (no `marker`)."""
+    """
+    The reader, bag_report and the trainer all refuse `bag` with a message naming `names`,
+    and the payload never ran (no `marker`).
+    """
     with pytest.raises(BagError, match=names):
         BagReader(bag)
     for done in run_all(([BIN / "bag_report", bag, "--out", work / "report"], None, None),

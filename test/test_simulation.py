@@ -21,7 +21,9 @@ def _plant(hardware=HardwareOptions()):
 
 
 def test_simulate_is_the_paced_loop_sample_for_sample():
-    """measure → command → step, once each per sample: a hand-written loop gives identical arrays."""
+    """
+    measure → command → step, once each per sample: a hand-written loop gives identical arrays.
+    """
     controller = PDSVMController(5.0, 1.0, SineReference())
     trajectory = simulate(_plant(NOISY), controller, 0.5)
     plant = _plant(NOISY)

@@ -1,6 +1,8 @@
-"""Theorem 1 numbers against the paper's formulas written out here, and the bound on a real run;
+"""
+Theorem 1 numbers against the paper's formulas written out here, and the bound on a real run;
 the sampled loop's spectral radius against Jury's conditions, a time-domain run of the same
-difference equation, and the emulated plant."""
+difference equation, and the emulated plant.
+"""
 import math
 
 import numpy as np
@@ -55,7 +57,9 @@ def test_lambda_bounds_of_24_hold_on_random_errors():
 
 
 def test_bound_holds_on_the_error_ode_driven_by_worst_case_rho():
-    """m ë + kp e + kd ė = ρ (17) with |ρ| = λ4 switching to push V up: the corrected bound holds."""
+    """
+    m ë + kp e + kd ė = ρ (17) with |ρ| = λ4 switching to push V up: the corrected bound holds.
+    """
     r = stability_report(**PAPER)
     m, kp, kd, rho = 0.0022, 5.0, 1.0, r.lambda4
     e, de, dt = 0.0, -1.0, 1e-6
@@ -71,9 +75,12 @@ def test_bound_holds_on_the_error_ode_driven_by_worst_case_rho():
 
 
 def test_printed_decay_rate_of_27_fails_where_the_corrected_one_holds():
-    """With ρ = 0 (ε = 0, A_M = 0, so λ4 = 0) (17) is linear and solvable exactly. For m = 1,
-    kp = 20, kd = 10 the slow pole is −5 + √5, so V decays like exp(−5.53 t): slower than the
-    printed V(0)·exp(−λ3 t) with λ3 = 9, but within the corrected V(0)·exp(−(λ3/λ2) t)."""
+    """
+    With ρ = 0 (ε = 0, A_M = 0, so λ4 = 0) (17) is linear and solvable exactly.
+
+    For m = 1, kp = 20, kd = 10 the slow pole is −5 + √5, so V decays like exp(−5.53 t): slower
+    than the printed V(0)·exp(−λ3 t) with λ3 = 9, but within the corrected V(0)·exp(−(λ3/λ2) t).
+    """
     r = stability_report(mass=1.0, epsilon=0.0, max_acceleration=0.0, kp=20.0, kd=10.0)
     assert r.stable and r.lambda4 == 0.0 and r.paper_decay_rate == pytest.approx(9.0)
     system = np.array([[0.0, 1.0], [-20.0, -10.0]])
@@ -90,8 +97,10 @@ M, T = 0.0022, 1e-3
 
 
 def jury_stable(mass, kp, kd, period) -> bool:
-    """Jury's test on z² + a1·z + a0 of the ZOH double integrator under PD, written out:
-    a1 = kp·T²/2m + kd·T/m − 2, a0 = 1 − kd·T/m + kp·T²/2m."""
+    """
+    Jury's test on z² + a1·z + a0 of the ZOH double integrator under PD, written out:
+    a1 = kp·T²/2m + kd·T/m − 2, a0 = 1 − kd·T/m + kp·T²/2m.
+    """
     a1 = kp * period ** 2 / (2 * mass) + kd * period / mass - 2.0
     a0 = 1.0 - kd * period / mass + kp * period ** 2 / (2 * mass)
     return abs(a0) < 1.0 and 1.0 + a1 + a0 > 0.0 and 1.0 - a1 + a0 > 0.0
@@ -109,8 +118,10 @@ def test_sampled_loop_radius_agrees_with_jury_and_the_closed_form_limits(kp, kd)
 @pytest.mark.parametrize("delay", [0, 1, 3])
 @pytest.mark.parametrize("kp, kd", [(5.0, 1.0), (5.0, 2.5), (300.0, 1.5)])
 def test_sampled_loop_radius_is_the_growth_rate_of_the_difference_equation(kp, kd, delay):
-    """The eigenvalue answer against stepping the same loop in the time domain: exact ZOH steps of
-    m·ẍ = u with u computed from the state `delay` samples before. ‖state‖^(1/n) → radius."""
+    """
+    The eigenvalue answer against stepping the same loop in the time domain: exact ZOH steps of
+    m·ẍ = u with u computed from the state `delay` samples before. ‖state‖^(1/n) → radius.
+    """
     x, v, n = 1e-3, 0.0, 4000
     queue = [0.0] * delay
     log_norm = []                       # the state is rescaled to norm 1 each step, the log kept
@@ -135,9 +146,11 @@ def test_a_delayed_command_lowers_the_kd_limit():
 
 @pytest.mark.parametrize("kd, diverges", [(0.9 * 2 * M / T, False), (1.1 * 2 * M / T, True)])
 def test_emulated_lugre_plant_diverges_exactly_where_the_radius_says(kd, diverges):
-    """The emulated plant with Table 1 friction under PD, sine reference, 60 ms: the tracking
+    """
+    The emulated plant with Table 1 friction under PD, sine reference, 60 ms: the tracking
     error stays small below the limit; above it the velocity grows until the drive trips on
-    over-speed (50 rad/s, forty times the paper's fastest motion) — friction does not save it."""
+    over-speed (50 rad/s, forty times the paper's fastest motion) — friction does not save it.
+    """
     assert (sampled_loop_spectral_radius(M, 5.0, kd, T) >= 1.0) == diverges
     plant = ServoPlant(M, LuGreFriction.table1())
     controller = PDSVMController(5.0, kd, SineReference(1.0, 1.0, 0.0))

@@ -1,11 +1,13 @@
-"""Spline-kernel ε-SVR: kernel (12), the sparse primal against an independent dense dual (11),
+"""
+Spline-kernel ε-SVR: kernel (12), the sparse primal against an independent dense dual (11),
 prediction paths (fast scalar, vectorised, the paper's (14)), model file.
 
 References are written here, not imported from the code under test: the kernel in Gunn's
 integral form and by quadrature, the static friction map of Table 1, the dense dual (11) in its
 literal (α, α*) variables solved by a different solver (Clarabel interior point) than the dense
 code path of the module (OSQP on (β, α)).  The reference is deterministic: its direct solver is
-Clarabel's single-threaded QDLDL, and a test solves it with RAYON_NUM_THREADS = 1, 2, 4, 8."""
+Clarabel's single-threaded QDLDL, and a test solves it with RAYON_NUM_THREADS = 1, 2, 4, 8.
+"""
 import json
 import os
 import pickle
@@ -45,13 +47,15 @@ def gunn_kernel(a, b):
 
 
 def dense_dual_reference(z, y, C=C, eps=EPS):
-    """(11) verbatim in (α, α*), Clarabel.  Returns (primal objective = −dual optimum, β).
+    """
+    (11) verbatim in (α, α*), Clarabel.  Returns (primal objective = −dual optimum, β).
 
     The direct solver is QDLDL (simplicial LDLᵀ, one thread), not Clarabel's default: on this
     dense KKT system "auto" picks faer's multithreaded supernodal LDLᵀ, whose result depends on
     rayon's thread count — measured at l = 300, RAYON_NUM_THREADS = 1, 2, 4, 8: the optimum
     varied by 9e-10 relative and β by 3e-7 of max|β|.  With QDLDL both are bitwise identical
-    (1.5 s per solve instead of 0.8 s)."""
+    (1.5 s per solve instead of 0.8 s).
+    """
     n = len(z)
     K = gunn_kernel(z, z)
     P = sp.csc_matrix(np.block([[K, -K], [-K, K]]))          # variables (α, α*), β = α* − α
@@ -73,9 +77,11 @@ def dense_dual_reference(z, y, C=C, eps=EPS):
 
 
 def certificate(model, v, y, C=C, eps=EPS):
-    """Optimality certificate computed here: the primal (9) value of the model's function (norm
+    """
+    Optimality certificate computed here: the primal (9) value of the model's function (norm
     from its piecewise-cubic second derivative, exact integral) and the dual (11) value of its β
-    with the kernel written here.  Weak duality: primal ≥ optimum ≥ −dual for feasible β."""
+    with the kernel written here.  Weak duality: primal ≥ optimum ≥ −dual for feasible β.
+    """
     z, F, D = model.knots_, model.knot_values_, model.knot_slopes_
     d = np.diff(z)
     S = np.diff(F) / d
@@ -164,8 +170,10 @@ def _hex(a):
 
 
 def _solve_in_this_process():
-    """Child of the thread-count test (RAYON_NUM_THREADS set before clarabel was imported): the
-    reference, the trainer's sparse fit and the module's dense Clarabel fit, as exact hex floats."""
+    """
+    Child of the thread-count test (RAYON_NUM_THREADS set before clarabel was imported): the
+    reference, the trainer's sparse fit and the module's dense Clarabel fit, as exact hex floats.
+    """
     before = len(os.listdir("/proc/self/task"))
     v = np.linspace(-1.2, 1.2, 300)
     y = lugre_static(v)
@@ -185,9 +193,11 @@ def _solve_in_this_process():
 
 
 def test_reference_and_clarabel_fits_do_not_depend_on_the_thread_count(sparse300, reference300):
-    """Fresh processes with RAYON_NUM_THREADS = 1, 2, 4, 8 (rayon reads it once, when its pool
+    """
+    Fresh processes with RAYON_NUM_THREADS = 1, 2, 4, 8 (rayon reads it once, when its pool
     starts, so it is set before the import): the same objective and multipliers to the last bit,
-    for the reference and for both of the module's Clarabel paths."""
+    for the reference and for both of the module's Clarabel paths.
+    """
     here = Path(__file__).resolve().parent
     code = (f"import sys; sys.path[:0] = [{str(here)!r}, {str(here.parent)!r}]; "
             "import test_svr; test_svr._solve_in_this_process()")
@@ -243,9 +253,11 @@ def test_fit_within_tube_away_from_the_jump(data300, sparse300):
 
 
 def test_fit_agrees_with_reference_solution(data300, sparse300, reference300):
-    """The optimal function is unique (strictly convex norm), but with C = 1e5 the objective is
+    """
+    The optimal function is unique (strictly convex norm), but with C = 1e5 the objective is
     extremely flat along some directions: a slope change of 4e-5 at the far end moves it by
-    ~1e-11 relative.  So two correct solvers agree on the function only to ~1e-4."""
+    ~1e-11 relative.  So two correct solvers agree on the function only to ~1e-4.
+    """
     v, y = data300
     _, beta = reference300
     z = v - v.min()
@@ -257,10 +269,12 @@ def test_fit_agrees_with_reference_solution(data300, sparse300, reference300):
 
 def test_support_vectors_on_the_tube_match_the_reference_multipliers(data300, sparse300,
                                                                      reference300):
-    """The interior-point fit leaves a multiplier on every sample; the samples it rests on are the
+    """
+    The interior-point fit leaves a multiplier on every sample; the samples it rests on are the
     ones on or outside the tube.  The reference's multipliers fall from 6e-8·C to 2e-15·C: 21
     support vectors, the smallest of them degenerate (zero multiplier on the tube's edge), so the
-    count from the residuals may miss it."""
+    count from the residuals may miss it.
+    """
     _, beta = reference300
     reference_count = int(np.sum(np.abs(beta) > 1e-9 * C))
     assert np.sum(np.abs(beta) > 1e-12 * C) == reference_count     # a clean gap
@@ -367,8 +381,10 @@ def test_bad_inputs_and_unfitted():
 
 
 def test_predict_one_agrees_with_predict_on_a_large_model():
-    """The scalar path (bisection + cubic) on a 200,000-knot spline, inside and beyond the knots;
-    its speed is measured by bench/bench_svr.py, not asserted here."""
+    """
+    The scalar path (bisection + cubic) on a 200,000-knot spline, inside and beyond the knots;
+    its speed is measured by bench/bench_svr.py, not asserted here.
+    """
     z = np.linspace(0.0, 2.4, 200_000)
     m = SplineSVR._from_dict(_synthetic_doc(z), ModelFileError)
     xs = np.random.default_rng(0).uniform(-1.5, 1.5, 2_000)

@@ -1,5 +1,7 @@
-"""The trainer node as a real process: a bag of a system-1 PD run in, a model that knows the
-friction out; bad input refused with one line naming the file or topic, nothing overwritten."""
+"""
+The trainer node as a real process: a bag of a system-1 PD run in, a model that knows the
+friction out; bad input refused with one line naming the file or topic, nothing overwritten.
+"""
 import json
 import subprocess
 import sys
