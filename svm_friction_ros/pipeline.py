@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 from . import launch
 from .bag_report import write_report

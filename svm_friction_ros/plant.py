@@ -24,8 +24,8 @@ position, and seeded Gaussian measurement noise.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 from scipy.optimize import brentq

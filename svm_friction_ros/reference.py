@@ -7,9 +7,9 @@ differentiable, as Section 2 of the paper assumes.
 """
 from __future__ import annotations
 
-import math
 from bisect import bisect_right
 from dataclasses import dataclass
+import math
 from typing import Sequence
 
 

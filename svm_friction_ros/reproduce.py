@@ -13,20 +13,20 @@ All runs track x_d = sin t from rest with kp = 5, kd = 1, 1 ms samples, ideal se
 from __future__ import annotations
 
 import argparse
-import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
+import sys
+import time
 
 from .control import PDSVMController
 from .friction import LuGreFriction, StribeckFriction
 from .identification import pairs_from_friction, reduce_pairs
-from .metrics import (DEFAULT_WINDOW, RunMetrics, compute_metrics, metrics_markdown,
+from .metrics import (compute_metrics, DEFAULT_WINDOW, metrics_markdown, RunMetrics,
                       write_metrics_csv, write_metrics_markdown)
 from .plant import ServoPlant
 from .plots import plot_error_comparison, plot_friction, plot_torque, plot_tracking
 from .reference import SineReference
-from .simulation import Trajectory, simulate
+from .simulation import simulate, Trajectory
 from .stability import sampled_loop_spectral_radius, stability_report
 from .svr import SplineSVR
 

@@ -12,8 +12,8 @@ what the controller computed from y_k, and the torque the plant then held over [
 from __future__ import annotations
 
 import csv
-import json
 from dataclasses import dataclass, field, fields
+import json
 from pathlib import Path
 
 import numpy as np

@@ -27,8 +27,8 @@ a run to get a bound that does hold there.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 

@@ -45,13 +45,13 @@ pool the dense KKT system's result depended on the thread count from about 700 s
 """
 from __future__ import annotations
 
+from bisect import bisect_right
 import json
 import math
 import os
+from pathlib import Path
 import tempfile
 import time
-from bisect import bisect_right
-from pathlib import Path
 
 import clarabel
 import numpy as np

@@ -1,9 +1,9 @@
 """Fit the SVR on training pairs and say how good the fit is — the trainer node's ROS-free half."""
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass
 import json
 import time
-from dataclasses import asdict, dataclass
 
 import numpy as np
 

@@ -15,9 +15,9 @@ from .definitions import DefinitionNotFoundError, MessageDefinitions
 from .joint_states import JointStateSeries, read_joint_states
 from .metadata import BagMetadata, MetadataError, TopicInfo
 from .reader import BagError, BagMessage, BagReader
-from .repair import RepairReport, repair_bag
+from .repair import repair_bag, RepairReport
 from .topic_filter import TopicFilter
-from .writer import DEFAULT_CHUNK_SIZE, BagWriteError, BagWriter, McapBagFile
+from .writer import BagWriteError, BagWriter, DEFAULT_CHUNK_SIZE, McapBagFile
 
 __all__ = [
     "BagError", "BagMessage", "BagMetadata", "BagReader", "BagWriteError", "BagWriter",

@@ -9,9 +9,9 @@ that whole text to decode a message without the ROS installation that wrote it.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 import re
 import sys
-from pathlib import Path
 
 PRIMITIVE_TYPES = frozenset({
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",

@@ -8,8 +8,8 @@ profile when all recorded publishers agreed, and the rosbag2 default otherwise.
 """
 from __future__ import annotations
 
-import importlib
 from functools import lru_cache
+import importlib
 
 from rclpy.duration import Duration
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
@@ -17,7 +17,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSPro
 from rclpy.serialization import deserialize_message
 
 from .definitions import share_directories, split_type_name
-from .metadata import INFINITE_DURATION_NS, duration_nanoseconds, qos_profile_record
+from .metadata import duration_nanoseconds, INFINITE_DURATION_NS, qos_profile_record
 
 _POLICIES = {"history": HistoryPolicy, "reliability": ReliabilityPolicy,
              "durability": DurabilityPolicy, "liveliness": LivelinessPolicy}

@@ -7,17 +7,17 @@ line tools print one line instead of a traceback.
 """
 from __future__ import annotations
 
-import struct
 from dataclasses import dataclass
 from pathlib import Path
+import struct
 from typing import Iterable, Iterator
 
-import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.well_known import MessageEncoding, Profile
+import zstandard
 
-from .metadata import METADATA_FILE, BagMetadata, MetadataError, TopicInfo, load_qos_profiles
+from .metadata import BagMetadata, load_qos_profiles, METADATA_FILE, MetadataError, TopicInfo
 
 # What the mcap library raises on damaged input: its own errors, CRC mismatches (ValueError),
 # short reads, bad compressed data, and records pointing at ids that were never defined.

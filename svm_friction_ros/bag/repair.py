@@ -13,16 +13,16 @@ Command line: `bag_repair <bag folder or .mcap> [--discard-damaged]`.
 from __future__ import annotations
 
 import argparse
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+import sys
 
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import breakup_chunk, StreamReader
 from mcap.well_known import Profile
 
-from .metadata import METADATA_FILE, BagMetadata, MetadataError, load_qos_profiles
-from .reader import DAMAGE_ERRORS, BagError, BagReader, describe_error
+from .metadata import BagMetadata, load_qos_profiles, METADATA_FILE, MetadataError
+from .reader import BagError, BagReader, DAMAGE_ERRORS, describe_error
 from .writer import DEFAULT_CHUNK_SIZE, McapBagFile
 
 DAMAGED_SUFFIX = ".damaged"

@@ -10,16 +10,16 @@ writer killed with SIGKILL leaves all complete chunks on disk; `repair_bag` rebu
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from pathlib import Path
+import time
 
 from mcap.exceptions import UnsupportedCompressionError
 from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from .definitions import DefinitionNotFoundError, MessageDefinitions
-from .metadata import BagMetadata, TopicInfo, dump_qos_profiles
+from .metadata import BagMetadata, dump_qos_profiles, TopicInfo
 
 DEFAULT_CHUNK_SIZE = 256 * 1024
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
