@@ -17,12 +17,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from pathlib import Path
 import re
 import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
 from ros_harness import CONFIG, RosGraph, RosProbe, wait_for  # noqa: E402

@@ -9,9 +9,9 @@ explicit Euler step per sample. Accuracy is the largest |x − x_ref| over all s
     .venv/bin/python bench/bench_plant.py [--duration 20]
 """
 import argparse
+from pathlib import Path
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 

@@ -16,20 +16,20 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from pathlib import Path
 import random
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
 from svm_friction_ros.bag import BagWriter
 from svm_friction_ros.bag.metadata import qos_profile_record
-from svm_friction_ros.launch import NodeRun, node_executable, ros_environment
+from svm_friction_ros.launch import node_executable, NodeRun, ros_environment
 
 VARIANTS = {"normal": 0, "fifo": 50}     # name: the player's realtime_priority
 BUSY_LOOP = "while True: pass"

@@ -51,9 +51,11 @@ for the other phase. In each phase:
 from __future__ import annotations
 
 import argparse
+from argparse import Namespace
 import json
 import math
 import os
+from pathlib import Path
 import random
 import shutil
 import signal
@@ -63,12 +65,10 @@ import sys
 import tempfile
 import threading
 import time
-from argparse import Namespace
-from pathlib import Path
 
 import psutil
 
-from svm_friction_ros.launch import (NodeRun, config_file, node_executable, node_parameters,
+from svm_friction_ros.launch import (config_file, node_executable, node_parameters, NodeRun,
                                      ros_environment, sourced_environment)
 
 REPO = Path(__file__).resolve().parent.parent

@@ -13,12 +13,12 @@ first /diagnostics in a subscriber of this process, sends SIGINT and times the e
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 import re
 import signal
 import statistics
 import sys
 import time
-from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
 from ros_harness import CONFIG, RosGraph, RosProbe, wait_for  # noqa: E402

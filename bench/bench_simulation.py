@@ -14,7 +14,7 @@ import argparse
 import time
 
 from svm_friction_ros.plant import ServoPlant
-from svm_friction_ros.reproduce import SAMPLE_PERIOD, SYSTEMS, fit_friction_model, run_experiment
+from svm_friction_ros.reproduce import fit_friction_model, run_experiment, SAMPLE_PERIOD, SYSTEMS
 
 TARGET_SECONDS = 2.0
 

@@ -33,7 +33,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from svm_friction_ros.friction import LuGreFriction  # noqa: E402
-from svm_friction_ros.svr import SplineSVR, spline_kernel  # noqa: E402
+from svm_friction_ros.svr import spline_kernel, SplineSVR  # noqa: E402
 
 C, EPS = 1e5, 1e-4
 

@@ -1,7 +1,7 @@
 """Shared fixtures: an isolated ROS graph per test whose processes are always cleaned up."""
 import os
-import sys
 from pathlib import Path
+import sys
 
 import pytest
 

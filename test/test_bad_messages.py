@@ -20,15 +20,15 @@ import math
 import re
 import time
 
-import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import given, HealthCheck, Phase, settings
 from hypothesis import strategies as st
+import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from ros_harness import (CONFIG, RosGraph, RosProbe, graph_with_probe, latest_values,
-                         private_domain_id, stamp_ns)
+from ros_harness import (CONFIG, graph_with_probe, latest_values, private_domain_id, RosGraph,
+                         RosProbe, stamp_ns)
 
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.reference import SineReference

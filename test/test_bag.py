@@ -6,17 +6,17 @@ from __future__ import annotations
 
 import subprocess
 
-import pytest
-import yaml
 from mcap.reader import make_reader
 from mcap.writer import Writer
 from mcap_ros2.decoder import DecoderFactory
+import pytest
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
+import yaml
 
 from ros_harness import BIN
-from svm_friction_ros.bag import (BagError, BagReader, BagWriteError, BagWriter, MessageDefinitions,
-                                  TopicFilter, read_joint_states, repair_bag)
+from svm_friction_ros.bag import (BagError, BagReader, BagWriteError, BagWriter,
+                                  MessageDefinitions, read_joint_states, repair_bag, TopicFilter)
 from svm_friction_ros.bag.definitions import SEPARATOR
 from svm_friction_ros.bag.metadata import load_qos_profiles, qos_profile_record
 

@@ -9,7 +9,7 @@ import sys
 import pytest
 from sensor_msgs.msg import JointState
 
-from ros2_cli import PACKAGE, colcon_install  # noqa: F401 (the session's colcon build, a fixture)
+from ros2_cli import colcon_install, PACKAGE  # noqa: F401 (the session's colcon build, a fixture)
 
 NODES = ("plant_node", "controller_node")
 

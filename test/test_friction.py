@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from svm_friction_ros.friction import LuGreFriction, StribeckFriction, friction_from_parameters
+from svm_friction_ros.friction import friction_from_parameters, LuGreFriction, StribeckFriction
 
 VELOCITIES = np.array([-1.2, -0.3, -0.02, -0.004, -1e-4, 1e-4, 0.0007, 0.004, 0.02, 0.3, 1.2])
 

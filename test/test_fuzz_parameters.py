@@ -14,9 +14,9 @@ from __future__ import annotations
 import math
 import string
 
-import pytest
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import given, HealthCheck, Phase, settings
 from hypothesis import strategies as st
+import pytest
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState

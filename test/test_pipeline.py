@@ -2,12 +2,12 @@
 The README's main job, short: PD run recorded, trainer on that bag, PD + SVM recorded, the
 system-1 model reused on system 2, the report from the four bags — all as real processes.
 """
+from pathlib import Path
 import subprocess
 import sys
-from pathlib import Path
 
 from rosbags.rosbag2 import Reader
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import get_typestore, Stores
 
 from ros_harness import free_domain_id, isolated_ros_env
 

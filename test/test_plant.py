@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import plant_reference as ref
-from svm_friction_ros.friction import LuGreFriction, StribeckFriction, friction_from_parameters
-from svm_friction_ros.plant import MAX_STEPS_PER_SAMPLE, HardwareOptions, PlantTripped, ServoPlant
+from svm_friction_ros.friction import friction_from_parameters, LuGreFriction, StribeckFriction
+from svm_friction_ros.plant import HardwareOptions, MAX_STEPS_PER_SAMPLE, PlantTripped, ServoPlant
 
 T = 1e-3
 FS_POS, FS_NEG = 0.5735, 0.5123  # Table 2 stiction levels

@@ -19,19 +19,19 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 import pickle
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import psutil
 import pytest
-import yaml
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
+import yaml
 
-from ros_harness import BIN, RosProbe, free_domain_id, wait_for
+from ros_harness import BIN, free_domain_id, RosProbe, wait_for
 from simulated_bags import paper_pd_run, write_run_bag
 from svm_friction_ros.bag import BagError, BagReader, BagWriter
 from svm_friction_ros.friction import LuGreFriction

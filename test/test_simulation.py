@@ -7,11 +7,11 @@ import pytest
 
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import LuGreFriction, StribeckFriction
-from svm_friction_ros.metrics import (RunMetrics, compute_metrics, metrics_markdown, read_metrics_csv,
-                                      write_metrics_csv)
+from svm_friction_ros.metrics import (compute_metrics, metrics_markdown, read_metrics_csv,
+                                      RunMetrics, write_metrics_csv)
 from svm_friction_ros.plant import HardwareOptions, ServoPlant
 from svm_friction_ros.reference import SineReference, VelocityStaircase
-from svm_friction_ros.simulation import Trajectory, simulate
+from svm_friction_ros.simulation import simulate, Trajectory
 
 NOISY = HardwareOptions(position_noise=1e-4, velocity_noise=1e-3, torque_limit=0.4, seed=7)
 

@@ -10,19 +10,19 @@ Clarabel's single-threaded QDLDL, and a test solves it with RAYON_NUM_THREADS = 
 """
 import json
 import os
+from pathlib import Path
 import pickle
 import subprocess
 import sys
-from pathlib import Path
 
 import clarabel
 import numpy as np
 import pytest
-import scipy.sparse as sp
 from scipy.integrate import quad
+import scipy.sparse as sp
 
-from svm_friction_ros.svr import (FORMAT_NAME, FORMAT_VERSION, ModelFileError, SplineSVR,
-                                  spline_kernel)
+from svm_friction_ros.svr import (FORMAT_NAME, FORMAT_VERSION, ModelFileError, spline_kernel,
+                                  SplineSVR)
 
 C, EPS = 1e5, 1e-4
 

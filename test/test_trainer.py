@@ -3,9 +3,9 @@ The trainer node as a real process: a bag of a system-1 PD run in, a model that 
 friction out; bad input refused with one line naming the file or topic, nothing overwritten.
 """
 import json
+from pathlib import Path
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
