@@ -22,7 +22,7 @@ from .metadata import BagMetadata, load_qos_profiles, METADATA_FILE, MetadataErr
 # What the mcap library raises on damaged input: its own errors, CRC mismatches (ValueError),
 # short reads, bad compressed data, and records pointing at ids that were never defined.
 DAMAGE_ERRORS = (McapError, ValueError, struct.error, zstandard.ZstdError, EOFError, KeyError,
-           UnicodeDecodeError, RuntimeError)
+                 UnicodeDecodeError, RuntimeError)
 
 
 class BagError(ValueError):
