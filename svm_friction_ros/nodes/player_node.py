@@ -3,25 +3,31 @@
 Messages are published as the raw CDR bytes from the bag (no decoding), in log-time order,
 each at `start + (log_time - first) / rate`, with the QoS the recorded publishers offered
 (rosbag2's rule: their common profile, else reliable/volatile). Options: `rate` (changeable
-while playing), `start_offset`, `loop`, include/exclude topic patterns, `clock_frequency`
-(publish /clock from bag time, replacing any recorded /clock), and a start that waits for
-subscribers. When playback ends it waits for reliable subscribers to acknowledge, then exits,
-saying how late its messages went out (`report_file` has the figures as JSON). On a loaded
-machine `realtime_priority` (SCHED_FIFO) keeps the playback thread on time.
+while playing), `start_offset`, `playback_duration`, `loop`, include/exclude topic patterns,
+`clock_frequency` (publish /clock from bag time, replacing any recorded /clock), `start_paused`,
+and a start that waits for subscribers. As `ros2 bag play`, the node offers the services
+`~/pause`, `~/resume`, `~/toggle_paused`, `~/is_paused` and `~/play_next` (std_srvs/Trigger:
+there are no rosbag2_interfaces here); the rate is set with `ros2 param set`. When playback ends
+it waits for reliable subscribers to acknowledge, then exits, saying how late its messages went
+out (`report_file` has the figures as JSON); a paused player stays at the end until resumed.
+On a loaded machine `realtime_priority` (SCHED_FIFO) keeps the playback thread on time.
 """
 from __future__ import annotations
 
 import itertools
+import math
 import sys
 import threading
 import time
+from collections import deque
+from concurrent.futures import Future, TimeoutError as FutureTimeout
 
 import rclpy
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
+from std_srvs.srv import Trigger
 
 from svm_friction_ros.bag import BagError, BagReader, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import message_class, publisher_qos
@@ -32,6 +38,7 @@ from svm_friction_ros.nodes.common import (MicrosecondHistogram, apply_schedulin
 
 CLOCK_TOPIC = "/clock"
 LATENESS_CEILING_US = 1_000_000   # lateness histogram in 1 µs bins up to 1 s (beyond: the max)
+PLAY_NEXT_TIMEOUT = 5.0   # s a play_next request waits for the playback thread (reading a chunk)
 
 
 class PlayerConfigError(ValueError):
@@ -39,44 +46,146 @@ class PlayerConfigError(ValueError):
 
 
 class PlaybackClock:
-    """Maps bag time to wall time at a rate that may change while playing (thread-safe)."""
+    """Bag time ↔ wall time for the playback thread, steered from other threads (services,
+    parameters); thread-safe and free of ROS.
 
-    def __init__(self, rate: float):
-        self._lock = threading.Lock()
+    Bag time runs at `rate` × wall time from the last anchor (`jump`, a rate change, pause or
+    resume). Paused, it stands still: after `resume` it continues from where it stood, so the
+    remaining messages keep their recorded spacing (divided by the rate) instead of going out in
+    a burst that makes up for the pause. `request_step` (play_next) hands the next message to the
+    caller while paused. `now` is the wall clock in ns (injectable for tests)."""
+
+    def __init__(self, rate: float, paused: bool = False, now=time.monotonic_ns):
+        self._changed = threading.Condition()
+        self._now = now
         self._rate = rate
+        self._paused = paused
         self._anchor_bag = 0
-        self._anchor_wall = time.monotonic_ns()
+        self._anchor_wall = now()
+        self._started = False   # the playback thread has reached its first message
+        self._closed = False
+        self._steps: deque[Future] = deque()
 
-    def start(self, bag_time: int) -> None:
-        """Bag time `bag_time` is now."""
-        with self._lock:
-            self._anchor_bag, self._anchor_wall = bag_time, time.monotonic_ns()
+    def _bag_now(self) -> int:
+        if self._paused:
+            return self._anchor_bag
+        return self._anchor_bag + int((self._now() - self._anchor_wall) * self._rate)
+
+    def _anchor(self, bag_time: int) -> None:
+        self._anchor_bag, self._anchor_wall = bag_time, self._now()
+        self._changed.notify_all()
+
+    def _due_wall(self, bag_time: int) -> float:
+        return self._anchor_wall + (bag_time - self._anchor_bag) / self._rate
+
+    @property
+    def paused(self) -> bool:
+        return self._paused
+
+    def now(self) -> int:
+        """The current bag time."""
+        with self._changed:
+            return self._bag_now()
+
+    def jump(self, bag_time: int) -> None:
+        """Bag time `bag_time` is now (the start of a pass, or a message play_next published)."""
+        with self._changed:
+            self._started = True
+            self._anchor(bag_time)
 
     def set_rate(self, rate: float) -> None:
         """Keep the current bag time, continue at `rate`."""
-        with self._lock:
-            now = time.monotonic_ns()
-            self._anchor_bag += int((now - self._anchor_wall) * self._rate)
-            self._anchor_wall, self._rate = now, rate
+        with self._changed:
+            self._anchor(self._bag_now())
+            self._rate = rate
 
-    def seconds_until(self, bag_time: int) -> float:
-        """Wall seconds until `bag_time` is due (negative when late)."""
-        with self._lock:
-            due = self._anchor_wall + (bag_time - self._anchor_bag) / self._rate
-        return (due - time.monotonic_ns()) / 1e9
+    def pause(self) -> bool:
+        """Stop bag time; False if it was already paused."""
+        return self._set_paused(True)
+
+    def resume(self) -> bool:
+        """Let bag time run on from where it stood; False if it was not paused."""
+        return self._set_paused(False)
+
+    def toggle_paused(self) -> bool:
+        """Pause if playing, resume if paused; the new state (True: paused)."""
+        with self._changed:
+            self._set_paused(not self._paused)
+            return self._paused
+
+    def _set_paused(self, paused: bool) -> bool:
+        with self._changed:
+            if self._paused == paused:
+                return False
+            self._anchor(self._bag_now())
+            self._paused = paused
+            return True
+
+    def _seconds_until(self, bag_time: int | None) -> float:
+        if self._paused:
+            return math.inf
+        if bag_time is None:
+            return 0.0
+        return (self._due_wall(bag_time) - self._now()) / 1e9
+
+    def lateness_ns(self, bag_time: int) -> int:
+        """How long after its due time `bag_time` is now (negative: early), paused or not."""
+        with self._changed:
+            return int(self._now() - self._due_wall(bag_time))
+
+    def request_step(self) -> Future | str:
+        """A play_next request for the playback thread, or why there can be none. The Future's
+        result is what was published, or None when the bag had nothing left."""
+        with self._changed:
+            if self._closed:
+                return "playback has ended"
+            if not self._paused:
+                return "not paused"
+            if not self._started:
+                return "playback has not started yet"
+            step = Future()
+            self._steps.append(step)
+            self._changed.notify_all()
+            return step
+
+    def wait_until(self, bag_time: int | None) -> Future | bool:
+        """Block until `bag_time` is due (True), a play_next request takes it (its Future, to be
+        given the result), or `close` (False). `None` stands for the end of the bag: due at once
+        when playing, never while paused (then only play_next requests come, to answer None)."""
+        with self._changed:
+            while not self._closed:
+                while self._steps:
+                    step = self._steps.popleft()
+                    if step.set_running_or_notify_cancel():   # not given up by its caller
+                        return step
+                remaining = self._seconds_until(bag_time)
+                if remaining <= 0:
+                    return True
+                self._changed.wait(None if math.isinf(remaining) else remaining)
+            return False
+
+    def close(self) -> None:
+        """End every wait; play_next requests still queued get None."""
+        with self._changed:
+            self._closed = True
+            while self._steps:
+                step = self._steps.popleft()
+                if step.set_running_or_notify_cancel():
+                    step.set_result(None)
+            self._changed.notify_all()
 
 
 class PlayerNode(Node):
     """Publishes the selected topics of one bag; `play` runs in its own thread."""
 
     def __init__(self, stop: threading.Event):
-        super().__init__("player")
+        super().__init__("player_node")
         self._stop = stop
         self._declare_parameters()
         p = {name: self.get_parameter(name).value for name in (
-            "bag", "rate", "start_offset", "loop", "include_regex", "exclude_regex",
-            "clock_frequency", "queue_depth", "start_delay", "wait_for_subscribers",
-            "realtime_priority", "report_file")}
+            "bag", "rate", "start_offset", "playback_duration", "start_paused", "loop",
+            "include_regex", "exclude_regex", "clock_frequency", "queue_depth", "start_delay",
+            "wait_for_subscribers", "realtime_priority", "report_file")}
         if not p["bag"]:
             raise PlayerConfigError("parameter 'bag' (bag folder or .mcap file) is required")
         check_report_file(p["report_file"])
@@ -87,7 +196,7 @@ class PlayerNode(Node):
             raise PlayerConfigError(str(error)) from None
         self._options = p
         self.report_file = p["report_file"]
-        self._timeline = PlaybackClock(p["rate"])
+        self._timeline = PlaybackClock(p["rate"], paused=p["start_paused"])
         self._clock_period_ns = int(1e9 / p["clock_frequency"]) if p["clock_frequency"] > 0 else 0
         self._clock_publisher = (self.create_publisher(Clock, CLOCK_TOPIC, 10)
                                  if self._clock_period_ns else None)
@@ -107,9 +216,14 @@ class PlayerNode(Node):
         self.published = 0
         self.lateness = MicrosecondHistogram(LATENESS_CEILING_US)
         apply_scheduling_or_warn(self, -1, p["realtime_priority"])
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
+        # rosbag2's player services, private to the node
+        for name, handler in (("pause", self._on_pause), ("resume", self._on_resume),
+                              ("toggle_paused", self._on_toggle_paused),
+                              ("is_paused", self._on_is_paused), ("play_next", self._on_play_next)):
+            self.create_service(Trigger, f"~/{name}", handler)
         self.get_logger().info(f"playing {self._bag.path}: {', '.join(self._topic_publishers)} at "
-                               f"rate {p['rate']}")
+                               f"rate {p['rate']}{' (paused)' if p['start_paused'] else ''}")
 
     def _declare_parameters(self) -> None:
         declarations = [
@@ -117,6 +231,11 @@ class PlayerNode(Node):
             ("rate", 1.0, describe("playback speed factor (2 = twice as fast)", low=0.001, high=1000.0)),
             ("start_offset", 0.0, describe("seconds of the bag to skip", low=0.0, high=1e9,
                                            read_only=True)),
+            ("playback_duration", 0.0, describe("seconds of bag time to play from the start "
+                                                "offset on (0 = all)", low=0.0, high=1e9,
+                                                read_only=True)),
+            ("start_paused", False, describe("start paused (the resume, toggle_paused and "
+                                             "play_next services go on)", read_only=True)),
             ("loop", False, describe("start again at the end", read_only=True)),
             ("include_regex", ".*", describe("play topics fully matching this regex", read_only=True)),
             ("exclude_regex", "", describe("never play topics fully matching this regex",
@@ -140,11 +259,59 @@ class PlayerNode(Node):
         ]
         declare_all(self, declarations)
 
-    def _on_set_parameters(self, parameters) -> SetParametersResult:
+    def _on_parameters_set(self, parameters) -> None:
+        """After the descriptor accepted it (a rejected rate never reaches the clock)."""
         for parameter in parameters:
             if parameter.name == "rate":
                 self._timeline.set_rate(float(parameter.value))
-        return SetParametersResult(successful=True)
+                self.get_logger().info(f"rate {parameter.value}")
+
+    # --- services ---------------------------------------------------------------------------------
+
+    def _answer(self, response, success: bool, message: str):
+        response.success, response.message = success, message
+        return response
+
+    def _state(self) -> str:
+        return "paused" if self._timeline.paused else "playing"
+
+    def _on_pause(self, _request, response):
+        if self._timeline.pause():
+            self.get_logger().info(f"paused at bag time {self._timeline.now() / 1e9:.9f} s")
+        return self._answer(response, True, self._state())
+
+    def _on_resume(self, _request, response):
+        if self._timeline.resume():
+            self.get_logger().info(f"resumed at bag time {self._timeline.now() / 1e9:.9f} s")
+        return self._answer(response, True, self._state())
+
+    def _on_toggle_paused(self, _request, response):
+        self._timeline.toggle_paused()
+        self.get_logger().info(f"{self._state()} at bag time {self._timeline.now() / 1e9:.9f} s")
+        return self._answer(response, True, self._state())
+
+    def _on_is_paused(self, _request, response):
+        """success carries the answer (rosbag2's IsPaused has a `paused` field instead)."""
+        return self._answer(response, self._timeline.paused, self._state())
+
+    def _on_play_next(self, _request, response):
+        """Blocks this callback until the playback thread has published (it does not need the
+        executor to publish): the answer says what went out."""
+        step = self._timeline.request_step()
+        if isinstance(step, str):
+            return self._answer(response, False, step)
+        try:
+            published = step.result(timeout=PLAY_NEXT_TIMEOUT)
+        except FutureTimeout:
+            if step.cancel():
+                return self._answer(
+                    response, False, f"playback did not take the request within {PLAY_NEXT_TIMEOUT:.0f} s")
+            published = step.result(timeout=PLAY_NEXT_TIMEOUT)   # taken meanwhile: publishing
+        if published is None:
+            return self._answer(response, False, "end of bag")
+        return self._answer(response, True, published)
+
+    # --- playback -----------------------------------------------------------------------------------
 
     def _wait(self, seconds: float) -> bool:
         """Sleep unless stopped; False when stopped."""
@@ -158,33 +325,51 @@ class PlayerNode(Node):
         return True
 
     def play(self) -> None:
-        """The playback loop: once, or until stopped when looping."""
-        if not (self._wait_for_subscribers() and self._wait(self._options["start_delay"])):
-            return
-        start = self._bag.start_time + int(self._options["start_offset"] * 1e9)
-        while self._play_once(start) and self._options["loop"] and not self._stop.is_set():
-            pass
+        """The playback loop: once, or until stopped when looping; paused at the end, it stays
+        (play_next answers "end of bag") until resumed or stopped."""
+        try:
+            if not (self._wait_for_subscribers() and self._wait(self._options["start_delay"])):
+                return
+            start = self._bag.start_time + int(self._options["start_offset"] * 1e9)
+            duration = int(self._options["playback_duration"] * 1e9)
+            end = start + duration + 1 if duration else None    # inclusive, as rosbag2's
+            while self._play_once(start, end) and self._options["loop"] and not self._stop.is_set():
+                pass
+            while isinstance(step := self._timeline.wait_until(None), Future):
+                step.set_result(None)
+        finally:
+            self._timeline.close()
 
-    def _play_once(self, start: int) -> bool:
-        """One pass from bag time `start`; False if there was nothing to play."""
+    def stop_playback(self) -> None:
+        """Wake the playback thread wherever it waits (it sleeps on the clock, not the stop flag)."""
+        self._timeline.close()
+
+    def _play_once(self, start: int, end: int | None) -> bool:
+        """One pass from bag time `start` up to `end`; False if there was nothing to play."""
         next_tick = start
-        messages = self._bag.messages(self._topic_publishers, start_time=start)
+        messages = self._bag.messages(self._topic_publishers, start_time=start, end_time=end)
         first = next(messages, None)
         if first is None:
             self.get_logger().warning(f"nothing to play after the start offset in {self._bag.path}")
             return False
-        self._timeline.start(start)  # after the first chunk is read, so it does not delay the start
+        self._timeline.jump(start)  # after the first chunk is read, so it does not delay the start
         for message in itertools.chain([first], messages):
+            taken = True   # True: on time; a Future: play_next takes this message at once
             while self._clock_period_ns and next_tick <= message.log_time:
-                if not self._wait(self._timeline.seconds_until(next_tick)):
+                if taken is True and (taken := self._timeline.wait_until(next_tick)) is False:
                     return True
                 self._clock_publisher.publish(Clock(clock=time_msg(next_tick)))
                 next_tick += self._clock_period_ns
-            if not self._wait(self._timeline.seconds_until(message.log_time)):
+            if taken is True and (taken := self._timeline.wait_until(message.log_time)) is False:
                 return True
-            self.lateness.add(int(-1e9 * self._timeline.seconds_until(message.log_time)))
+            if taken is True:
+                self.lateness.add(self._timeline.lateness_ns(message.log_time))
             self._topic_publishers[message.topic].publish(message.data)
             self.published += 1
+            if taken is not True:
+                self._timeline.jump(message.log_time)   # resume goes on from this message
+                taken.set_result(f"published {message.topic} at bag time "
+                                 f"{message.log_time / 1e9:.9f} s")
         return True
 
     def figures(self, seconds: float) -> dict:
@@ -221,6 +406,7 @@ def main(args=None) -> int:
             executor.spin_once(timeout_sec=0.05)
     finally:
         stop.set()
+        node.stop_playback()
         player.join()
         flush_publishers(node, executor)
         if failure:
