@@ -105,7 +105,7 @@ def run_variant(name: str, parameters: dict, duration: float, clock_mode: str, e
         if record:
             runs["recorder_node"] = NodeRun("recorder_node", [
                 node_executable("recorder_node"), "--ros-args", "-p", f"output:={folder / 'bag'}"], env, folder)
-            plant_extra["start_gate_node"] = "recorder"
+            plant_extra["start_gate_node"] = "recorder_node"
         for node, extra in (("controller_node", controller_extra), ("plant_node", plant_extra)):
             runs[node] = NodeRun(node, [node_executable(node),
                                         *node_arguments(node, parameters, folder / f"{node}.json", extra)],

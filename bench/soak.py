@@ -171,7 +171,7 @@ def main(argv=None) -> int:
             "-p", f"report_file:={reports['controller_node']}"], env, out)
         runs["plant_node"] = NodeRun("plant_node", [
             node_executable("plant_node"), "--ros-args", "--params-file", str(params),
-            "-p", f"duration:={duration!r}", "-p", "start_gate_node:=recorder",
+            "-p", f"duration:={duration!r}", "-p", "start_gate_node:=recorder_node",
             "-p", f"clock_mode:={args.clock_mode}",
             "-p", f"report_file:={reports['plant_node']}"], env, out)
         plant = runs["plant_node"]
@@ -188,7 +188,7 @@ def main(argv=None) -> int:
             if time.monotonic() >= next_row:
                 next_row += args.every
                 p, c = listener.get("plant_node"), listener.get("controller_node")
-                r = listener.get("recorder")
+                r = listener.get("recorder_node")
                 row = {"t_s": time.monotonic() - started, "load": os.getloadavg()[0],
                        "plant_diagnostics": bool(p)}
                 row.update({k: number(p, k) for k in PLANT_KEYS})

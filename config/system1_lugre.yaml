@@ -2,7 +2,7 @@
 # direction-dependent columns of Table 1, T = 1 ms, x_d = sin t, kp = 5, kd = 1.
 # PD alone (Figs. 1-2) as given; PD + SVM (Figs. 3-6): compensation svm and a model_path
 # (the main command's --model does that).
-plant_node:
+/**/plant_node:
   ros__parameters:
     system: lugre
     mass: 0.0022
@@ -23,7 +23,7 @@ plant_node:
     command_timeout: 1.0        # paced: zero torque for a sample not answered within this [s]
     watchdog_timeout: 0.02      # realtime: zero torque after this long without a command [s]
 
-controller_node:
+/**/controller_node:
   ros__parameters:
     kp: 5.0
     kd: 1.0

@@ -1,7 +1,7 @@
 # System 2 of the paper (Section 4, Figs. 7-12): m = 0.0026 kg·m², set-valued Stribeck friction
 # (30)-(32) with Table 2, T = 1 ms; the controller settings of system 1 unchanged
 # (x_d = sin t, kp = 5, kd = 1; with --model, the SVM trained on system 1).
-plant_node:
+/**/plant_node:
   ros__parameters:
     system: stribeck
     mass: 0.0026
@@ -20,7 +20,7 @@ plant_node:
     command_timeout: 1.0        # paced: zero torque for a sample not answered within this [s]
     watchdog_timeout: 0.02      # realtime: zero torque after this long without a command [s]
 
-controller_node:
+/**/controller_node:
   ros__parameters:
     kp: 5.0
     kd: 1.0

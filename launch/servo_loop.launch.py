@@ -6,11 +6,9 @@
 
 Each node gets its section of the system's parameter file from this package's share
 (config/system1_lugre.yaml for system:=1, config/system2_stribeck.yaml for system:=2, the same
-files `ros2 run ... --ros-args --params-file` takes), with the launch arguments on top. The
-sections are handed to launch_ros as dictionaries rather than as the file itself: the file's
-keys are the bare node names, which rcl matches only in the root namespace, so with
-namespace:=<ns> the file alone would leave every node at its built-in defaults; launch_ros
-writes a dictionary under the node's fully qualified name, which holds in any namespace.
+files `ros2 run ... --ros-args --params-file` takes), with the launch arguments on top, handed
+to launch_ros as one dictionary per node. With namespace:=<ns> the whole loop, its topics and
+the recorder's bag move into <ns>; the controller then follows <ns>/clock, its loop's.
 
 The same graph as the project's own `svm_friction_demo` (svm_friction_ros/launch.py): a paced
 controller uses sim time (the plant publishes /clock), a realtime loop runs at SCHED_FIFO
@@ -27,9 +25,9 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironment
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from svm_friction_ros.launch import CONFIG_FILES, FASTDDS_PROFILE_VARIABLE, node_section
+
 PACKAGE = "svm_friction_ros"
-CONFIG_FILES = {"1": "system1_lugre.yaml", "2": "system2_stribeck.yaml"}
-FASTDDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 REALTIME_PRIORITY = 50
 ARGUMENTS = (
     ("system", "1", ["1", "2"], "1: LuGre friction, paper Table 1; 2: set-valued Stribeck, Table 2"),
@@ -42,20 +40,15 @@ ARGUMENTS = (
      "real_time_factor; realtime: wall-clock 1 kHz deadlines, stale commands held"),
     ("real_time_factor", "1.0", None, "paced: sample time per wall time, at most (0 = as fast as "
                                       "the loop answers)"),
-    ("namespace", "", None, "namespace of the nodes (the loop topics are absolute: /servo/..., "
-                            "/controller/...)"),
+    ("namespace", "", None, "namespace of the loop: its nodes and topics (<ns>/servo/state, ...; "
+                            "the recorder records that namespace's topics)"),
 )
-
-
-def node_section(config: dict, node: str) -> dict:
-    """The `ros__parameters` of one node in a parameter file."""
-    return dict(config.get(node, {}).get("ros__parameters", {}))
 
 
 def loop_nodes(context):
     arg = {name: LaunchConfiguration(name).perform(context) for name, *_ in ARGUMENTS}
     share = get_package_share_directory(PACKAGE)
-    with open(os.path.join(share, "config", CONFIG_FILES[arg["system"]])) as file:
+    with open(os.path.join(share, "config", CONFIG_FILES[int(arg["system"])])) as file:
         config = yaml.safe_load(file)
     record = arg["record"].lower() == "true"
     paced = arg["clock_mode"] == "paced"
@@ -69,7 +62,7 @@ def loop_nodes(context):
     plant.update(clock_mode=arg["clock_mode"], real_time_factor=real_time_factor,
                  realtime_priority=priority)
     if record:
-        plant["start_gate_node"] = "recorder"   # sample 0 only once the recorder subscribes
+        plant["start_gate_node"] = "recorder_node"  # sample 0 only once the recorder subscribes
     controller = node_section(config, "controller_node")
     controller["realtime_priority"] = priority
     if paced:
@@ -81,10 +74,11 @@ def loop_nodes(context):
     nodes = [Node(package=PACKAGE, executable="plant_node", name="plant_node", namespace=namespace,
                   parameters=[plant], output="screen"),
              Node(package=PACKAGE, executable="controller_node", name="controller_node",
-                  namespace=namespace, parameters=[controller], output="screen")]
+                  namespace=namespace, parameters=[controller], remappings=[("/clock", "clock")],
+                  output="screen")]
     if record:
         recorder = {"output": os.path.abspath(arg["bag"])} if arg["bag"] else {}
-        nodes.insert(0, Node(package=PACKAGE, executable="recorder_node", name="recorder",
+        nodes.insert(0, Node(package=PACKAGE, executable="recorder_node", name="recorder_node",
                              namespace=namespace, parameters=[recorder], output="screen"))
     return nodes
 

@@ -19,26 +19,38 @@ from .metrics import (DEFAULT_WINDOW, compute_metrics, metrics_markdown, write_m
                       write_metrics_markdown)
 from .plots import plot_error_comparison, plot_friction, plot_torque, plot_tracking
 from .simulation import Trajectory
-
-STATE, FRICTION, COMMAND = "/servo/state", "/servo/friction", "/servo/command"
-REFERENCE, ERROR, ESTIMATE = "/controller/reference", "/controller/error", "/controller/friction_estimate"
-REQUIRED_TOPICS = (STATE, FRICTION, COMMAND, REFERENCE, ERROR, ESTIMATE)
+from .topics import (COMMAND, ERROR, ESTIMATE, FRICTION, LOOP_TOPICS, REFERENCE, STATE,
+                     in_namespace, loop_namespaces)
 
 
-def trajectory_from_bag(path) -> Trajectory:
-    """The run of a bag as a Trajectory, one row per sample stamp that every topic has.
+def loop_namespace(bag: BagReader, namespace: str | None = None) -> str:
+    """The namespace of the loop a bag holds: `namespace` if given, else the only one there."""
+    if namespace is not None:
+        bag.require_topics(*(in_namespace(t, namespace) for t in LOOP_TOPICS))
+        return namespace
+    found = loop_namespaces(bag.topics)
+    if len(found) > 1:
+        raise BagError(f"{bag.path}: holds the loops of {', '.join(found)}; choose one (--namespace)")
+    if not found:
+        bag.require_topics(*(in_namespace(t) for t in LOOP_TOPICS))   # says which are missing
+    return found[0]
+
+
+def trajectory_from_bag(path, namespace: str | None = None) -> Trajectory:
+    """The run of a bag (of its one loop, or of the loop in `namespace`) as a Trajectory, one row
+    per sample stamp that every topic has.
 
     The state of sample k carries the torque applied over the sample that ended at k, so the
     applied torque of row k is taken from the state of sample k+1. The plant does not publish its
     true position; the measured one stands in (identical with ideal sensors).
     """
     with BagReader(Path(path)) as bag:
-        bag.require_topics(*REQUIRED_TOPICS)
-        series = {topic: read_joint_states(bag, topic) for topic in REQUIRED_TOPICS}
+        ns = loop_namespace(bag, namespace)
+        series = {topic: read_joint_states(bag, in_namespace(topic, ns)) for topic in LOOP_TOPICS}
     stamps = _common_stamps([s.stamp for s in series.values()])
     if stamps.size < 2:
         raise BagError(f"{path}: fewer than two samples with a stamp on every one of "
-                       f"{', '.join(REQUIRED_TOPICS)}")
+                       f"{', '.join(in_namespace(t, ns) for t in LOOP_TOPICS)}")
     rows = {topic: _rows_of(s.stamp, stamps) for topic, s in series.items()}
 
     def column(topic, field):
@@ -55,7 +67,7 @@ def trajectory_from_bag(path) -> Trajectory:
         friction=column(FRICTION, "effort"), friction_estimate=column(ESTIMATE, "effort"),
         compensation_velocity=column(ESTIMATE, "velocity"), torque=column(COMMAND, "effort"),
         applied_torque=applied,
-        metadata={"bag": str(path), "samples": int(stamps.size),
+        metadata={"bag": str(path), "namespace": ns, "samples": int(stamps.size),
                   "samples_in_state_topic": len(series[STATE])})
 
 
@@ -75,11 +87,12 @@ def _rows_of(stamps: np.ndarray, wanted: np.ndarray) -> np.ndarray:
 
 
 def write_report(bags: list[Path], labels: list[str], out: Path,
-                 window: tuple[float, float] = DEFAULT_WINDOW) -> dict[str, Path]:
+                 window: tuple[float, float] = DEFAULT_WINDOW,
+                 namespace: str | None = None) -> dict[str, Path]:
     """Per bag: position and velocity tracking, torque, true against estimated friction; with more
     than one bag, the position and velocity errors side by side; the metrics table of all."""
     out.mkdir(parents=True, exist_ok=True)
-    runs = [(label, trajectory_from_bag(bag)) for bag, label in zip(bags, labels)]
+    runs = [(label, trajectory_from_bag(bag, namespace)) for bag, label in zip(bags, labels)]
     end = min(float(trajectory.t[-1]) for _, trajectory in runs)
     window = (min(window[0], end / 2), min(window[1], end))
     paths: dict[str, Path] = {}
@@ -108,12 +121,14 @@ def main(argv=None) -> int:
     parser.add_argument("--labels", nargs="+", help="one name per bag (default: folder names)")
     parser.add_argument("--out", type=Path, default=Path("out/report"))
     parser.add_argument("--window", type=float, nargs=2, default=DEFAULT_WINDOW, metavar=("FROM", "TO"))
+    parser.add_argument("--namespace", help="the loop's namespace, for a bag that holds several "
+                                            "(default: the bag's only loop)")
     args = parser.parse_args(argv)
     labels = args.labels or [_label_of(bag) for bag in args.bags]
     if len(labels) != len(args.bags) or len(set(labels)) != len(labels):
         parser.error("give one distinct label per bag")
     try:
-        paths = write_report(args.bags, labels, args.out, tuple(args.window))
+        paths = write_report(args.bags, labels, args.out, tuple(args.window), args.namespace)
     except (BagError, ValueError) as error:
         print(f"bag_report: {error}", file=sys.stderr)
         return 1

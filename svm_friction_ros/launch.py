@@ -47,6 +47,15 @@ def package_config(name: str) -> Path:
     return Path(get_package_share_directory("svm_friction_ros")) / "config" / name
 
 
+def node_section(config: dict, node: str) -> dict:
+    """The `ros__parameters` of `node` in a parameter file's content: under `/**/<node>` (any
+    namespace, as the package's files write it) or under the bare node name."""
+    for key in (f"/**/{node}", node, f"/{node}"):
+        if key in config:
+            return dict(config[key].get("ros__parameters", {}))
+    return {}
+
+
 def node_executable(name: str) -> str | None:
     """A node's console script: beside this Python first (a venv), then on PATH."""
     beside = Path(sys.executable).parent / name
@@ -151,7 +160,7 @@ def node_parameters(args, node: str, report: Path) -> list[str]:
         values.update({"clock_mode": args.clock_mode, "duration": repr(args.duration),
                        "real_time_factor": repr(args.real_time_factor)})
         if args.record:
-            values["start_gate_node"] = "recorder"  # the bag then holds the run from sample 0
+            values["start_gate_node"] = "recorder_node"  # the bag then holds the run from sample 0
     else:
         if args.clock_mode == "paced":
             values["use_sim_time"] = "true"

@@ -14,6 +14,7 @@ from svm_friction_ros.friction import LuGreFriction
 from svm_friction_ros.plant import ServoPlant
 from svm_friction_ros.reference import SineReference
 from svm_friction_ros.simulation import Trajectory, simulate
+from svm_friction_ros.topics import in_namespace
 
 PERIOD_NS = 1_000_000
 
@@ -39,24 +40,28 @@ def topic_rows(run: Trajectory, k: int) -> dict:
 
 
 def write_run_bag(bag: Path, run: Trajectory, topics=None, arrival_jitter_ns: int = 0,
-                  skip: dict | None = None) -> Path:
+                  skip: dict | None = None, namespaces=("/",)) -> Path:
     """Write `run` as a bag; `arrival_jitter_ns` shuffles log times like a real-time recording,
-    `skip` maps a topic to sample indices whose message is missing."""
+    `skip` maps a topic to sample indices whose message is missing; the loop's topics are
+    written in each of `namespaces` (as loops in /axis1, /axis2 recorded by one recorder)."""
     rng = np.random.default_rng(0)
     skip = skip or {}
     with BagWriter(bag) as writer:
         names = list(topics or topic_rows(run, 0))
-        channels = {name: writer.add_topic(name, "sensor_msgs/msg/JointState") for name in names}
+        channels = {(ns, name): writer.add_topic(in_namespace(name.lstrip("/"), ns),
+                                                 "sensor_msgs/msg/JointState")
+                    for ns in namespaces for name in names}
         for k in range(len(run)):
             stamp_ns = k * PERIOD_NS
-            for name, values in topic_rows(run, k).items():
-                if name not in channels or k in skip.get(name, ()):
+            rows = topic_rows(run, k)
+            for (ns, name), channel in channels.items():
+                if k in skip.get(name, ()):
                     continue
                 msg = JointState(name=["servo"])
-                for field, value in zip(("position", "velocity", "effort"), values):
+                for field, value in zip(("position", "velocity", "effort"), rows[name]):
                     if value is not None:
                         setattr(msg, field, [float(value)])
                 msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
                 log_time = stamp_ns + (int(rng.integers(0, arrival_jitter_ns)) if arrival_jitter_ns else 0)
-                writer.write(channels[name], log_time, serialize_message(msg))
+                writer.write(channel, log_time, serialize_message(msg))
     return bag

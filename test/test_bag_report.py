@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from simulated_bags import paper_pd_run, write_run_bag
 
+from svm_friction_ros.bag.reader import BagError
 from svm_friction_ros.bag_report import trajectory_from_bag, write_report
 from svm_friction_ros.metrics import compute_metrics, read_metrics_csv
 
@@ -28,6 +29,19 @@ def test_a_bag_reads_back_as_the_recorded_run_despite_arrival_jitter(run, tmp_pa
     for name in FIELDS:
         np.testing.assert_array_equal(getattr(back, name), getattr(run, name), err_msg=name)
     np.testing.assert_array_equal(back.applied_torque[:-1], run.applied_torque[:-1])
+
+
+def test_the_loop_of_a_namespace_is_found_and_one_of_several_must_be_chosen(run, tmp_path):
+    one = trajectory_from_bag(write_run_bag(tmp_path / "axis1", run, namespaces=("/axis1",)))
+    np.testing.assert_array_equal(one.position_error, run.position_error)
+    assert one.metadata["namespace"] == "/axis1"
+    both = write_run_bag(tmp_path / "both", run, namespaces=("/axis1", "/axis2"))
+    with pytest.raises(BagError, match="loops of /axis1, /axis2; choose one"):
+        trajectory_from_bag(both)
+    chosen = trajectory_from_bag(both, "/axis2")
+    np.testing.assert_array_equal(chosen.torque, run.torque)
+    with pytest.raises(BagError, match="/axis3/servo/state"):
+        trajectory_from_bag(both, "/axis3")
 
 
 def test_samples_missing_on_one_topic_are_left_out_not_misaligned(run, tmp_path):

@@ -84,7 +84,7 @@ def test_recorder_sigkill_mid_run_loses_at_most_one_chunk_of_the_plants_samples(
     wait_for(lambda: "recording to" in recorder.output(), STARTUP, what="recorder up")
     ros_graph.start("controller_node", SYSTEM1)
     plant = ros_graph.start("plant_node", SYSTEM1, params={"report_file": str(report),
-                                                           "start_gate_node": "recorder"})
+                                                           "start_gate_node": "recorder_node"})
     ros_probe.spin_until(lambda: recorder_counts(diagnostics).get("/servo/state", 0) > 2000, STARTUP,
                          "2 s of the loop recorded")
     assert plant.stop() == 0
@@ -222,7 +222,8 @@ def test_loop_nodes_refuse_an_unwritable_report_file_at_start(ros_graph, tmp_pat
 
 
 @pytest.mark.parametrize("node, params, says", [
-    ("controller_node", {"kp": -1.0}, "kp must be a finite number > 0, got -1.0"),
+    ("controller_node", {"kp": -1.0}, "kp out of range Min: 0.0"),
+    ("controller_node", {"kp": 0.0}, "kp must be a finite number > 0, got 0.0"),
     ("controller_node", {"compensation": "svm"}, "compensation svm needs a model_path"),
     ("plant_node", {"watchdog_timeout": 0.0}, "watchdog_timeout"),
 ])

@@ -14,11 +14,12 @@ from sensor_msgs.msg import JointState
 from ros_harness import CONFIG, latest_status, latest_values, stamp_ns, wait_for
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import friction_from_parameters
-from svm_friction_ros.nodes.plant_node import RECORDED_LOOP_TOPICS
+from svm_friction_ros.launch import node_section
 from svm_friction_ros.plant import ServoPlant
 from svm_friction_ros.reference import SineReference
 from svm_friction_ros.simulation import simulate
 from svm_friction_ros.svr import SplineSVR
+from svm_friction_ros.topics import LOOP_TOPICS, in_namespace
 
 SYSTEM1 = CONFIG / "system1_lugre.yaml"
 STARTUP = 30.0   # node processes import numpy, scipy and rclpy on a shared, loaded machine
@@ -113,7 +114,7 @@ def test_kp_change_at_runtime_changes_the_torque_as_the_law_says(any_loop, ros_p
 
 
 @pytest.mark.parametrize("values, words", [
-    ({"kp": -1.0}, ["kp", "> 0"]),
+    ({"kp": -1.0}, ["kp", "out of range"]),                                  # its descriptor
     ({"kd": math.nan}, ["kd"]),
     ({"kp": 0.0}, ["kp"]),
     ({"compensation": "magic"}, ["compensation", "svm"]),
@@ -125,7 +126,7 @@ def test_kp_change_at_runtime_changes_the_torque_as_the_law_says(any_loop, ros_p
     ({"kp": "five"}, ["type"]),
     ({"kp": 1e6}, ["unstable", "nominal_mass", "kp < 2kd/T = 2000"]),        # the sampled loop
     ({"kd": 5.0}, ["unstable", "kd < 2m/T = 4.4"]),
-    ({"nominal_mass": -1.0}, ["nominal_mass", ">= 0"]),
+    ({"nominal_mass": -1.0}, ["nominal_mass", "out of range"]),
     ({"sample_period": 0.0}, ["sample_period", "> 0"]),
 ])
 def test_bad_controller_parameter_is_rejected_with_a_reason_and_the_old_value_kept(
@@ -169,8 +170,8 @@ def test_paced_run_equals_the_offline_simulation_at_every_sample(ros_graph, ros_
     duration = 2.0
     reliable = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
     states = ros_probe.collect(JointState, "/servo/state", reliable)
-    for topic in RECORDED_LOOP_TOPICS[1:]:      # the probe is the plant's start gate, like a recorder
-        ros_probe.collect(JointState, topic, reliable)
+    for topic in LOOP_TOPICS[1:]:      # the probe is the plant's start gate, like a recorder
+        ros_probe.collect(JointState, in_namespace(topic), reliable)
     ros_graph.start("controller_node", SYSTEM1, params={"use_sim_time": True})
     plant = ros_graph.start("plant_node", SYSTEM1, params={
         "duration": duration, "start_gate_node": "test_probe", "real_time_factor": real_time_factor,
@@ -201,7 +202,7 @@ def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes
     nodes, topics, gains = realtime_loop
     # from the file the plant was started with, not from its parameter service: around a
     # subscriber's SIGKILL that service took seconds to answer (twice over 10 s in CI rehearsals)
-    watchdog = yaml.safe_load(SYSTEM1.read_text())["plant_node"]["ros__parameters"]["watchdog_timeout"]
+    watchdog = node_section(yaml.safe_load(SYSTEM1.read_text()), "plant_node")["watchdog_timeout"]
     nodes["controller"].stop(signal.SIGKILL)
 
     def held_then_zeroed():
@@ -374,4 +375,37 @@ def test_sigint_stops_a_node_cleanly_and_writes_its_report(ros_graph, ros_probe,
     node.send_signal(signal.SIGINT)
     wait_for(lambda: not node.alive(), 5.0, what=f"{executable} to stop on SIGINT")
     assert node.proc.returncode == 0, node.output()
-    assert json.loads(report.read_text())["node"] == executable
+    assert json.loads(report.read_text())["node"] == f"/{executable}"
+
+
+def test_every_loop_node_runs_under_use_sim_time_with_the_plant_publishing_clock(ros_graph, ros_probe,
+                                                                                tmp_path):
+    """`use_sim_time:=true` for plant, controller and recorder (as a global setting would give):
+    the plant still starts, every node's timers run (their /diagnostics come), and the bag holds
+    the paced run from sample 0, its stamps the times the plant published on /clock."""
+    from rosgraph_msgs.msg import Clock
+    from svm_friction_ros.bag import BagReader, read_joint_states
+
+    def time_ns(t):
+        return t.sec * 1_000_000_000 + t.nanosec
+
+    diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
+    clock = ros_probe.collect(Clock, "/clock", QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
+    sim_time = {"use_sim_time": True}
+    bag = tmp_path / "bag"
+    ros_graph.start("recorder_node", params={**sim_time, "output": str(bag)})
+    ros_graph.start("controller_node", SYSTEM1, params=sim_time)
+    plant = ros_graph.start("plant_node", SYSTEM1, params={**sim_time, "duration": 2.0,
+                                                           "start_gate_node": "recorder_node"})
+    ros_probe.spin_until(lambda: all(latest_status(diagnostics, name) for name in
+                                     ("plant_node", "controller_node", "recorder_node")),
+                         STARTUP, "diagnostics of all three nodes")
+    ros_probe.spin_until(lambda: not plant.alive(), STARTUP, "the plant to end after its duration")
+    assert plant.proc.returncode == 0, plant.output()
+    ros_graph.close()                                    # the recorder closes its bag on SIGINT
+    with BagReader(bag) as reader:
+        states = read_joint_states(reader, "/servo/state")
+        clock_times = [time_ns(m.clock) for _, m in reader.decoded(["/clock"])]
+    assert list(np.round(states.stamp * 1000).astype(int)) == list(range(2001))
+    assert clock_times == [k * 1_000_000 for k in range(2001)]
+    assert clock and all(time_ns(m.clock) % 1_000_000 == 0 for m in clock)

@@ -117,7 +117,7 @@ def recorder_reports(diagnostics, after_ns: int = 0) -> list[dict]:
         if stamp_ns(array) < after_ns:
             continue
         for status in array.status:
-            if status.name.startswith("recorder: recording"):
+            if status.name.startswith("recorder_node: recording"):
                 reports.append({kv.key: int(kv.value) for kv in status.values})
     return reports
 
@@ -376,11 +376,11 @@ def test_an_existing_bag_is_never_overwritten_unless_asked(ros_graph, tmp_path):
 def test_bad_topic_pattern_is_rejected_with_a_reason(ros_graph, ros_probe, tmp_path):
     recorder = start_recorder(ros_graph, tmp_path / "patterns")
     wait_for(lambda: "recording to" in recorder.output(), STARTUP, what="recorder to start")
-    results = ros_probe.set_parameters("recorder", {"include_regex": "(unclosed"})
+    results = ros_probe.set_parameters("recorder_node", {"include_regex": "(unclosed"})
     assert not results[0].successful and "pattern" in results[0].reason
-    results = ros_probe.set_parameters("recorder", {"chunk_size": 4096})
+    results = ros_probe.set_parameters("recorder_node", {"chunk_size": 4096})
     assert not results[0].successful
-    assert ros_probe.get_parameters("recorder", ["include_regex"]) == {"include_regex": ".*"}
+    assert ros_probe.get_parameters("recorder_node", ["include_regex"]) == {"include_regex": ".*"}
     assert stop(recorder) == 0
 
 

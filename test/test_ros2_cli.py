@@ -15,6 +15,7 @@ from ros2_cli import Ros2Graph, colcon_install  # noqa: F401 (colcon_install: a 
 from ros_harness import RosProbe
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import friction_from_parameters
+from svm_friction_ros.launch import node_section
 from svm_friction_ros.plant import ServoPlant
 from svm_friction_ros.reference import SineReference
 from svm_friction_ros.simulation import simulate
@@ -69,19 +70,23 @@ def flattened(parameters: dict, prefix: str = "") -> dict:
     return flat
 
 
-def offline_rms_position_error(params_file, duration: float) -> float:
-    """RMS position error of `simulation.simulate` for the configuration of a parameter file."""
+def offline_run(params_file, duration: float):
+    """`simulation.simulate` of the configuration of a parameter file."""
     config = yaml.safe_load(params_file.read_text())
-    plant, controller = (config[node]["ros__parameters"] for node in ("plant_node", "controller_node"))
+    plant, controller = (node_section(config, node) for node in ("plant_node", "controller_node"))
     reference = controller["reference"]
     assert reference["type"] == "sine" and controller["compensation"] == "none"
-    trajectory = simulate(
+    return simulate(
         ServoPlant(plant["mass"], friction_from_parameters(plant["system"], plant["friction"]),
                    sample_period=plant["sample_period"]),
         PDSVMController(controller["kp"], controller["kd"],
                         SineReference(reference["amplitude"], reference["frequency"], reference["offset"])),
         duration)
-    return float(np.sqrt(np.mean(trajectory.position_error ** 2)))
+
+
+def offline_rms_position_error(params_file, duration: float) -> float:
+    """RMS position error of the offline run of a parameter file."""
+    return float(np.sqrt(np.mean(offline_run(params_file, duration).position_error ** 2)))
 
 
 # --- ros2 run: the README's command lines --------------------------------------------------------
@@ -110,6 +115,44 @@ def test_ros2_run_loop_tracks_as_the_offline_simulation(colcon_install, ros2_gra
     offline = offline_rms_position_error(params, DURATION)
     assert controller_report["rms_position_error"] == pytest.approx(offline, rel=0.05), \
         (controller_report, offline)
+
+
+def test_two_loops_in_namespaces_run_side_by_side_without_crosstalk(colcon_install, ros2_graph, tmp_path):
+    """Plant, controller and recorder of system 1 in /axis1 and of system 2 in /axis2, all started
+    with `ros2 run … --ros-args -r __ns:=/axisN` on one domain: each plant's every sample is
+    answered by its own controller (the run equals the offline simulation of its own file to
+    1e-9 rad), and each bag holds its own loop's topics only."""
+    from svm_friction_ros.bag import BagReader
+    from svm_friction_ros.bag_report import trajectory_from_bag
+
+    duration, samples = 2.0, 2000
+    axes = {"/axis1": 1, "/axis2": 2}
+    plants, recorders = {}, {}
+    for namespace, system in axes.items():
+        params = colcon_install.config(CONFIG_FILES[system])
+        ns = ("-r", f"__ns:={namespace}")
+        recorders[namespace] = ros2_graph.run("recorder_node", *ns,
+                                              "-p", f"output:={tmp_path / namespace.strip('/')}")
+        ros2_graph.run("controller_node", *ns, "--params-file", params)
+        plants[namespace] = ros2_graph.run(
+            "plant_node", *ns, "--params-file", params, "-p", f"duration:={duration}",
+            "-p", "start_gate_node:=recorder_node", "-p", f"report_file:={tmp_path / namespace.strip('/')}.json")
+    for namespace, plant in plants.items():
+        assert plant.wait(STARTUP + 20 * duration) == 0, plant.output()
+    for namespace, recorder in recorders.items():
+        assert recorder.stop() == 0, recorder.output()
+
+    for namespace, system in axes.items():
+        report = json.loads((tmp_path / f"{namespace.strip('/')}.json").read_text())
+        assert report["node"] == f"{namespace}/plant_node"
+        assert report["samples_integrated"] == samples and report["command_timeouts"] == 0, report
+        bag = tmp_path / namespace.strip("/")
+        with BagReader(bag) as reader:
+            assert reader.topics and all(t.startswith(namespace + "/") for t in reader.topics), reader.topics
+        recorded = trajectory_from_bag(bag)
+        offline = offline_run(colcon_install.config(CONFIG_FILES[system]), duration)
+        np.testing.assert_allclose(recorded.position[:samples], offline.position, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(recorded.torque[:samples], offline.torque, rtol=0, atol=1e-9)
 
 
 @pytest.fixture(scope="module")
@@ -178,7 +221,7 @@ def test_ros2_launch_runs_the_loop_and_records_a_bag_from_sample_0(ros2_graph, r
     assert ros2_graph.concurrently(lambda: ros2_graph.param_get("/controller_node", "kp"),
                                    lambda: ros2_graph.param_get("/plant_node", "system"),
                                    lambda: ros2_graph.param_get("/plant_node", "start_gate_node")) \
-        == ["5.0", "stribeck", "recorder"]
+        == ["5.0", "stribeck", "recorder_node"]
     assert launch.alive(), launch.output()
     assert launch.stop() == 0, launch.output()
 
@@ -201,7 +244,8 @@ def test_ros2_launch_arguments_reach_the_nodes_in_a_namespace(colcon_install, ro
     model = SplineSVR(C=10.0, epsilon=1e-3).fit(velocity, 0.3 * np.tanh(20 * velocity) + 0.02 * velocity)
     model_path = model.save(tmp_path / "model.json")
     ros2_graph.launch(LAUNCH_FILE, system=2, namespace="rig", model=model_path, real_time_factor=0.5)
-    with listening(ros2_probe, command="/servo/command", estimate="/controller/friction_estimate") as topics:
+    with listening(ros2_probe, command="/rig/servo/command",
+                   estimate="/rig/controller/friction_estimate") as topics:
         ros2_probe.spin_until(lambda: len(topics["command"]) > 200 and len(topics["estimate"]) > 200,
                               STARTUP, "commands and friction estimates flowing")
     assert any(m.effort[0] != 0.0 for m in topics["estimate"])          # f̂ of the model, not none
@@ -212,9 +256,9 @@ def test_ros2_launch_arguments_reach_the_nodes_in_a_namespace(colcon_install, ro
     assert {"/rig/plant_node", "/rig/controller_node"} <= set(listed)
 
     config = yaml.safe_load(colcon_install.config(CONFIG_FILES[2]).read_text())
-    expected = {"plant_node": {**flattened(config["plant_node"]["ros__parameters"]),
+    expected = {"plant_node": {**flattened(node_section(config, "plant_node")),
                                "real_time_factor": 0.5},
-                "controller_node": {**flattened(config["controller_node"]["ros__parameters"]),
+                "controller_node": {**flattened(node_section(config, "controller_node")),
                                     "compensation": "svm", "model_path": str(model_path)}}
     for node, dump in zip(names, dumps):
         dumped = flattened(dump)

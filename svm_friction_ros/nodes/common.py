@@ -22,6 +22,7 @@ import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
@@ -315,11 +316,20 @@ class MicrosecondHistogram:
                 f"{prefix}_max_us": self.maximum_us if self.count else math.nan}
 
 
-def diagnostic_status(name: str, hardware_id: str, level: bytes, message: str,
-                      values: dict) -> DiagnosticStatus:
+def steady_timer(node, period: float, callback):
+    """A timer on the steady clock: the nodes' own timers measure wall time, so they run under
+    use_sim_time too (on the ROS clock, a plant's timers would wait for the /clock that only
+    the running plant publishes, and never start it)."""
+    return node.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+def diagnostic_status(node, task: str, level: bytes, message: str, values: dict) -> DiagnosticStatus:
+    """A status named "<node>: <task>" after the node's own name, with its namespace
+    ("axis1/plant_node: loop"), so the loops of several namespaces stay apart on /diagnostics."""
     def text(value):
         return f"{value:.6g}" if isinstance(value, float) else str(value)
-    return DiagnosticStatus(name=name, hardware_id=hardware_id, level=level, message=message,
+    return DiagnosticStatus(name=f"{node.get_fully_qualified_name().lstrip('/')}: {task}",
+                            hardware_id=JOINT_NAME, level=level, message=message,
                             values=[KeyValue(key=k, value=text(v)) for k, v in values.items()])
 
 

@@ -13,7 +13,6 @@ from typing import NamedTuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -21,36 +20,40 @@ from svm_friction_ros.control import COMPENSATION_INPUTS, PDSVMController
 from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, check_positive,
                                            declare_loop_parameters, describe, diagnostic_status,
                                            joint_state, loop_qos, run_node, stamp_ns, stamp_seconds,
-                                           write_report)
+                                           steady_timer, write_report)
 from svm_friction_ros.reference import SineReference, VelocityStaircase
 from svm_friction_ros.stability import sampled_loop_spectral_radius
 from svm_friction_ros.svr import SplineSVR
+from svm_friction_ros.topics import COMMAND, DIAGNOSTICS, ERROR, ESTIMATE, REFERENCE, STATE
 
 COMPENSATIONS = ("none", "svm")
 REFERENCE_TYPES = ("sine", "staircase")
 BAD_STATE_KINDS = ("wrong_length", "non_finite", "out_of_order", "stamp_jump", "non_finite_torque")
-# name: (default, description) of every live parameter; checked together in _build_settings.
+# name: (default, description[, (low, high)]) of every live parameter. The ranges (inclusive) are
+# the descriptors' and also refuse NaN; what they cannot say (kp > 0, a stable sampled loop) is
+# checked with the other values together in _build_settings.
 LIVE_PARAMETERS = {
-    "kp": (5.0, "proportional gain kp of (16) [N·m/rad], > 0"),
-    "kd": (1.0, "derivative gain kd of (16) [N·m·s/rad], > 0"),
+    "kp": (5.0, "proportional gain kp of (16) [N·m/rad], > 0", (0.0, 1e6)),
+    "kd": (1.0, "derivative gain kd of (16) [N·m·s/rad], > 0", (0.0, 1e6)),
     "compensation": ("none", "friction compensation f̂: none (PD alone) or svm"),
     "compensation_input": ("measured", "velocity fed to f̂: measured ẋ as in (16), or desired ẋ_d"),
     "model_path": ("", "SVR model file (SplineSVR.save), loaded when set, used when compensation is svm"),
     "reference.type": ("sine", "x_d(t): sine, or a velocity staircase for friction identification"),
-    "reference.amplitude": (1.0, "sine amplitude [rad]"),
-    "reference.frequency": (1.0, "sine angular frequency [rad/s], > 0"),
-    "reference.offset": (0.0, "sine offset / staircase start position [rad]"),
+    "reference.amplitude": (1.0, "sine amplitude [rad]", (-1e6, 1e6)),
+    "reference.frequency": (1.0, "sine angular frequency [rad/s], > 0", (0.0, 1e6)),
+    "reference.offset": (0.0, "sine offset / staircase start position [rad]", (-1e6, 1e6)),
     "reference.levels": ([0.02, 0.05, 0.1, 0.2, 0.5, 1.0], "staircase plateau speeds [rad/s]"),
-    "reference.dwell": (2.0, "staircase plateau length [s], > 0"),
-    "reference.transition": (0.5, "staircase blend length [s], > 0"),
-    "torque_limit": (math.inf, "clip |u| to this [N·m], > 0 (inf: no limit)"),
-    "stale_state_timeout": (0.1, "report the plant as gone after this long without a state [s], > 0"),
+    "reference.dwell": (2.0, "staircase plateau length [s], > 0", (0.0, 1e6)),
+    "reference.transition": (0.5, "staircase blend length [s], > 0", (0.0, 1e6)),
+    "torque_limit": (math.inf, "clip |u| to this [N·m], > 0 (inf: no limit)", (0.0, math.inf)),
+    "stale_state_timeout": (0.1, "report the plant as gone after this long without a state [s], > 0",
+                            (0.0, 3600.0)),
     "nominal_mass": (0.0022, "plant inertia m̂ [kg·m²] for refusing gains that make the sampled loop "
-                             "unstable, >= 0 (0: no check)"),
-    "sample_period": (0.001, "the plant's sample period T [s] for that check, > 0"),
+                             "unstable, >= 0 (0: no check)", (0.0, 1e3)),
+    "sample_period": (0.001, "the plant's sample period T [s] for that check, > 0", (0.0, 0.1)),
     "max_stamp_jump": (1.0, "ignore a state stamped more than this after the last answered one "
                             "[s], > 0: one corrupt far-future stamp must not make every later "
-                            "state look out of order"),
+                            "state look out of order", (0.0, 1e6)),
 }
 CHOICES = {"compensation": COMPENSATIONS, "compensation_input": COMPENSATION_INPUTS,
            "reference.type": REFERENCE_TYPES}
@@ -64,14 +67,16 @@ class LiveSettings(NamedTuple):
 
 
 class ControllerNode(Node):
-    """ROS shell of a PDSVMController: /servo/state → law (16) → /servo/command."""
+    """ROS shell of a PDSVMController: servo/state → law (16) → servo/command."""
 
     NAME = "controller_node"
 
     def __init__(self):
         super().__init__(self.NAME)
-        for name, (default, text) in LIVE_PARAMETERS.items():
-            self.declare_parameter(name, default, describe(text, choices=CHOICES.get(name, ())))
+        for name, (default, text, *limits) in LIVE_PARAMETERS.items():
+            low, high = limits[0] if limits else (None, None)
+            self.declare_parameter(name, default, describe(text, low=low, high=high,
+                                                           choices=CHOICES.get(name, ())))
         self.options = declare_loop_parameters(self)
 
         self._model = None
@@ -81,12 +86,12 @@ class ControllerNode(Node):
 
         qos = loop_qos(self.options.reliability)
         publisher_qos = loop_qos(self.options.reliability, publisher=True)
-        self._command_pub = self.create_publisher(JointState, "/servo/command", publisher_qos)
-        self._reference_pub = self.create_publisher(JointState, "/controller/reference", publisher_qos)
-        self._error_pub = self.create_publisher(JointState, "/controller/error", publisher_qos)
-        self._estimate_pub = self.create_publisher(JointState, "/controller/friction_estimate", publisher_qos)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointState, "/servo/state", self._on_state, qos)
+        self._command_pub = self.create_publisher(JointState, COMMAND, publisher_qos)
+        self._reference_pub = self.create_publisher(JointState, REFERENCE, publisher_qos)
+        self._error_pub = self.create_publisher(JointState, ERROR, publisher_qos)
+        self._estimate_pub = self.create_publisher(JointState, ESTIMATE, publisher_qos)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self.create_subscription(JointState, STATE, self._on_state, qos)
         self._command_msg = joint_state("effort")
         self._reference_msg = joint_state("position", "velocity", "effort")
         self._error_msg = joint_state("position", "velocity")
@@ -100,9 +105,8 @@ class ControllerNode(Node):
         self._squared_error_sum = 0.0
         self._max_abs_error = 0.0
         self._compute_time = MicrosecondHistogram()
-        steady = Clock(clock_type=ClockType.STEADY_TIME)  # the plant being gone is a wall-time fact
-        self.create_timer(0.01, self._watch_state, clock=steady)
-        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        steady_timer(self, 0.01, self._watch_state)     # the plant being gone is a wall-time fact
+        steady_timer(self, 1.0, self._publish_diagnostics)
 
     # --- parameters --------------------------------------------------------------------------
 
@@ -273,12 +277,12 @@ class ControllerNode(Node):
             level, message = DiagnosticStatus.OK, "tracking"
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [diagnostic_status("controller_node: control", "servo", level, message, figures)]
+        array.status = [diagnostic_status(self, "control", level, message, figures)]
         self._diagnostics_pub.publish(array)
 
     def stop(self) -> None:
         report = self.figures()
-        report["node"] = "controller_node"
+        report["node"] = self.get_fully_qualified_name()
         write_report(self.options.report_file, report)
 
 

@@ -33,9 +33,10 @@ from svm_friction_ros.friction import friction_from_parameters
 from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, declare_loop_parameters,
                                            describe, diagnostic_status, joint_state, loop_qos,
                                            reduce_timer_slack, run_node, sample_stamp, stamp_ns,
-                                           write_report)
+                                           steady_timer, write_report)
 from svm_friction_ros.loop_clock import CLOCK_MODES, DeadlineClock, PacedClock
 from svm_friction_ros.plant import DEFAULT_VELOCITY_LIMIT, HardwareOptions, PlantTripped, ServoPlant
+from svm_friction_ros.topics import CLOCK, COMMAND, DIAGNOSTICS, FRICTION, LOOP_TOPICS, STATE
 
 SYSTEMS = ("lugre", "lugre_nominal", "stribeck")
 REALTIME_LOOPS = ("deadline", "ros_timer")
@@ -45,8 +46,6 @@ DEFAULT_MASS = {"lugre": 0.0022, "lugre_nominal": 0.0022, "stribeck": 0.0026}
 PUBLISH_TIME_RING = 256
 # what a recorder must have subscribed to before sample 0, so a bag holds the run from its start
 GATE_SETTLE_S = 0.5
-RECORDED_LOOP_TOPICS = ("/servo/state", "/servo/friction", "/servo/command", "/controller/reference",
-                        "/controller/error", "/controller/friction_estimate")
 
 
 class ReceivedCommand(NamedTuple):
@@ -154,12 +153,12 @@ class PlantNode(Node):
 
         qos = loop_qos(self.options.reliability)
         publisher_qos = loop_qos(self.options.reliability, publisher=True)
-        self._state_pub = self.create_publisher(JointState, "/servo/state", publisher_qos)
-        self._friction_pub = self.create_publisher(JointState, "/servo/friction", publisher_qos)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._clock_pub = (self.create_publisher(Clock, "/clock", publisher_qos)
+        self._state_pub = self.create_publisher(JointState, STATE, publisher_qos)
+        self._friction_pub = self.create_publisher(JointState, FRICTION, publisher_qos)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
+        self._clock_pub = (self.create_publisher(Clock, CLOCK, publisher_qos)
                            if self.clock_mode == "paced" else None)
-        self._command_sub = self.create_subscription(JointState, "/servo/command", self._on_command, qos)
+        self._command_sub = self.create_subscription(JointState, COMMAND, self._on_command, qos)
         self._state_msg = joint_state("position", "velocity", "effort")
         self._friction_msg = joint_state("velocity", "effort")
 
@@ -176,15 +175,15 @@ class PlantNode(Node):
         self._deadline = DeadlineClock(self._period_ns, p("realtime_overrun"))
         self._cache_live_values()
         self.add_post_set_parameters_callback(self._on_parameters_set)
-        self.create_timer(1.0, self._publish_diagnostics)
+        steady_timer(self, 1.0, self._publish_diagnostics)
 
         self._gate_seen_ns = None
         if p("start_gate_node"):
             self.get_logger().info(f"waiting for node {p('start_gate_node')!r} to subscribe to "
-                                   + ", ".join(RECORDED_LOOP_TOPICS))
+                                   + ", ".join(map(self.resolve_topic_name, LOOP_TOPICS)))
         if self.clock_mode == "paced":
-            self.get_logger().info("paced: waiting for a controller on /servo/command")
-        self._start_timer = self.create_timer(0.005, self._start_when_ready)
+            self.get_logger().info(f"paced: waiting for a controller on {self._command_sub.topic_name}")
+        self._start_timer = steady_timer(self, 0.005, self._start_when_ready)
 
     def _start_when_ready(self) -> None:
         """Sample 0 once the start gate is open (and, paced, a controller is connected)."""
@@ -201,7 +200,7 @@ class PlantNode(Node):
             self._pace.start(0, self._start_ns)
         elif self._realtime_loop == "ros_timer":
             self._last_tick_ns = self._start_ns
-            self._timer = self.create_timer(self._period_ns * 1e-9, self._timer_tick)
+            self._timer = steady_timer(self, self._period_ns * 1e-9, self._timer_tick)
         else:
             reduce_timer_slack()
             self._previous_ns = self._start_ns
@@ -218,8 +217,8 @@ class PlantNode(Node):
             return True
         subscribed = all(
             any(info.node_name == gate or info.node_name.startswith(gate + "_")
-                for info in self.get_subscriptions_info_by_topic(topic))
-            for topic in RECORDED_LOOP_TOPICS)
+                for info in self.get_subscriptions_info_by_topic(self.resolve_topic_name(topic)))
+            for topic in LOOP_TOPICS)
         if not subscribed:
             self._gate_seen_ns = None
             return False
@@ -229,11 +228,12 @@ class PlantNode(Node):
         return now_ns - self._gate_seen_ns >= GATE_SETTLE_S * 1e9
 
     def _controller_connected(self) -> bool:
-        """A node both subscribes to /servo/state and publishes /servo/command. Counting each
+        """A node both subscribes to the state and publishes the command topic. Counting each
         topic alone is not enough: the controller's command publisher exists before its state
         subscription, and a sample 0 published in between is never answered."""
-        commanding = {(i.node_namespace, i.node_name) for i in self.get_publishers_info_by_topic("/servo/command")}
-        state_readers = self.get_subscriptions_info_by_topic("/servo/state")
+        commanding = {(i.node_namespace, i.node_name)
+                      for i in self.get_publishers_info_by_topic(self._command_sub.topic_name)}
+        state_readers = self.get_subscriptions_info_by_topic(self._state_pub.topic_name)
         return (self._state_pub.get_subscription_count() >= len(state_readers)  # all matched
                 and any((i.node_namespace, i.node_name) in commanding for i in state_readers))
 
@@ -507,7 +507,7 @@ class PlantNode(Node):
             level, message = DiagnosticStatus.WARN, "bad or missing commands"
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [diagnostic_status("plant_node: loop", "servo", level, message, figures)]
+        array.status = [diagnostic_status(self, "loop", level, message, figures)]
         self._diagnostics_pub.publish(array)
 
     def run_figures(self) -> dict:
@@ -529,7 +529,7 @@ class PlantNode(Node):
         self.stats.roll_window()
         report = self.run_figures()
         report.update(self.stats.counters())
-        report.update(node="plant_node", clock_mode=self.clock_mode,
+        report.update(node=self.get_fully_qualified_name(), clock_mode=self.clock_mode,
                       real_time_factor_target=self._pace.real_time_factor,
                       paced_restarts=self._pace.restarts,
                       samples_integrated=self._plant.sample_index,

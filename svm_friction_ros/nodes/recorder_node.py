@@ -31,7 +31,7 @@ from svm_friction_ros.bag import DEFAULT_CHUNK_SIZE, BagWriteError, BagWriter, T
 from svm_friction_ros.bag.rclpy_bridge import message_class, qos_to_record, subscription_qos
 from svm_friction_ros.bag.writer import COMPRESSIONS
 from svm_friction_ros.nodes.common import (create_or_report, declare_all, describe,
-                                            init_stoppable)
+                                            init_stoppable, steady_timer)
 
 
 class RecorderConfigError(ValueError):
@@ -52,16 +52,17 @@ class RecorderNode(Node):
     """Discovers topics, takes their raw messages from DDS and writes them to one bag."""
 
     def __init__(self):
-        super().__init__("recorder")
+        super().__init__("recorder_node")
         self._declare_parameters()
         p = {name: self.get_parameter(name).value for name in (
             "output", "overwrite", "include_regex", "exclude_regex", "include_hidden_topics",
-            "chunk_size", "compression", "queue_depth", "discovery_period", "poll_period",
+            "all_namespaces", "chunk_size", "compression", "queue_depth", "discovery_period", "poll_period",
             "report_period")}
         self._queue_depth = p["queue_depth"]
+        self._namespace = "/" if p["all_namespaces"] else self.get_namespace()
         try:
             self._filter = TopicFilter(p["include_regex"], p["exclude_regex"],
-                                       p["include_hidden_topics"])
+                                       p["include_hidden_topics"], self._namespace)
         except ValueError as error:
             raise RecorderConfigError(str(error)) from None
         try:
@@ -77,13 +78,13 @@ class RecorderNode(Node):
         self._warned: set[str] = set()
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.add_on_set_parameters_callback(self._validate_parameters)
-        self.create_timer(p["discovery_period"], self.discover_topics)
-        self.create_timer(p["poll_period"], self.take_messages)
+        steady_timer(self, p["discovery_period"], self.discover_topics)
+        steady_timer(self, p["poll_period"], self.take_messages)
         if p["report_period"] > 0:
-            self.create_timer(p["report_period"], self._publish_counts)
+            steady_timer(self, p["report_period"], self._publish_counts)
         self.get_logger().info(
             f"recording to {self._writer.path} (chunk {p['chunk_size']} B, {p['compression']}); "
-            f"topics matching {p['include_regex']!r}"
+            f"topics under {self._namespace} matching {p['include_regex']!r}"
             + (f" except {p['exclude_regex']!r}" if p["exclude_regex"] else ""))
         self.discover_topics()
 
@@ -97,6 +98,9 @@ class RecorderNode(Node):
             ("exclude_regex", "", describe("never record topics fully matching this regex ('' = none)")),
             ("include_hidden_topics", False, describe("also record hidden topics (a name part "
                                                       "starting with '_')")),
+            ("all_namespaces", False, describe("record the topics of every namespace, not only "
+                                               "those under the node's own (in / that is all)",
+                                               read_only=True)),
             ("chunk_size", DEFAULT_CHUNK_SIZE, describe(
                 "uncompressed bytes per MCAP chunk: what a SIGKILL can lose at most",
                 low=1024, high=64 * 1024 * 1024, integer=True, read_only=True)),
@@ -123,7 +127,7 @@ class RecorderNode(Node):
                 values[parameter.name] = parameter.value
         try:
             topic_filter = TopicFilter(values["include_regex"], values["exclude_regex"],
-                                       bool(values["include_hidden_topics"]))
+                                       bool(values["include_hidden_topics"]), self._namespace)
         except (ValueError, TypeError) as error:
             return SetParametersResult(successful=False, reason=str(error))
         self._filter = topic_filter
@@ -178,7 +182,7 @@ class RecorderNode(Node):
     def _publish_counts(self) -> None:
         counts = self.counts()
         status = DiagnosticStatus(
-            level=DiagnosticStatus.OK, name=f"{self.get_name()}: recording",
+            level=DiagnosticStatus.OK, name=f"{self.get_fully_qualified_name().lstrip('/')}: recording",
             hardware_id=str(self._writer.bag_dir),
             message=f"{sum(counts.values())} messages on {len(counts)} topics",
             values=[KeyValue(key=topic, value=str(count)) for topic, count in sorted(counts.items())])

@@ -15,33 +15,38 @@ from pathlib import Path
 
 import rclpy
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from svm_friction_ros.bag.joint_states import read_joint_states
 from svm_friction_ros.bag.reader import BagError, BagReader
 from svm_friction_ros.files import ensure_writable
 from svm_friction_ros.identification import (pairs_from_dynamics, pairs_from_friction,
                                              pairs_from_staircase)
+from svm_friction_ros.nodes.common import create_or_report, describe
+from svm_friction_ros.topics import FRICTION, REFERENCE, STATE
 from svm_friction_ros.training import train
 
 SOURCES = ("friction", "dynamics", "staircase")
 
-# name: (default, help); the ROS parameter names, also the --dashed-names of the arguments
+# name: (default, help[, (low, high)]); the ROS parameter names, also the --dashed-names of the
+# arguments. Topic names are resolved in the node's namespace, as the loop's nodes resolve them.
 PARAMETERS = {
     "bag": ("", "bag folder (or .mcap file) to read"),
     "model_path": ("", "model file to write (JSON, see README)"),
     "report_path": ("", "training report to write (default: <model_path>.report.json)"),
     "overwrite": (False, "replace an existing model or report"),
     "source": ("friction", "where the pairs come from: " + " | ".join(SOURCES)),
-    "state_topic": ("/servo/state", "JointState topic: measured velocity, effort = applied torque"),
-    "friction_topic": ("/servo/friction", "JointState topic: velocity, effort = true friction"),
-    "reference_topic": ("/controller/reference", "JointState topic: velocity = reference velocity"),
-    "inertia": (0.0022, "m̂ for source=dynamics [kg m²]"),
-    "sample_period": (0.001, "sample period of the log [s], for source=dynamics"),
-    "C": (1e5, "SVR trade-off C of (9)"),
-    "epsilon": (1e-4, "SVR tube width ε of (9)"),
-    "bins": (0, "mean pair per velocity bin and direction (0 = off)"),
-    "decimate": (1, "keep every n-th pair (1 = all)"),
+    "state_topic": (STATE, "JointState topic: measured velocity, effort = applied torque"),
+    "friction_topic": (FRICTION, "JointState topic: velocity, effort = true friction"),
+    "reference_topic": (REFERENCE, "JointState topic: velocity = reference velocity"),
+    "inertia": (0.0022, "m̂ for source=dynamics [kg m²]", (1e-6, 1e3)),
+    "sample_period": (0.001, "sample period of the log [s], for source=dynamics", (1e-4, 0.1)),
+    "C": (1e5, "SVR trade-off C of (9)", (1e-6, 1e12)),
+    "epsilon": (1e-4, "SVR tube width ε of (9)", (0.0, 1e3)),
+    "bins": (0, "mean pair per velocity bin and direction (0 = off)", (0, 1_000_000)),
+    "decimate": (1, "keep every n-th pair (1 = all)", (1, 1_000_000)),
 }
+TOPIC_PARAMETERS = ("state_topic", "friction_topic", "reference_topic")
 
 
 class TrainerError(Exception):
@@ -52,11 +57,17 @@ class TrainerNode(Node):
     """Declares the parameters (so `--ros-args -p` and params files work) and runs one training."""
 
     def __init__(self, overrides: dict):
-        super().__init__("trainer_node")
-        for name, (default, text) in PARAMETERS.items():
-            self.declare_parameter(name, default)
+        # plain arguments go in as overrides, so the descriptors' ranges check them too
+        super().__init__("trainer_node", parameter_overrides=[
+            Parameter(name, value=value) for name, value in overrides.items() if value is not None])
+        for name, (default, text, *limits) in PARAMETERS.items():
+            low, high = limits[0] if limits else (None, None)
+            self.declare_parameter(name, default, describe(text, low=low, high=high,
+                                                           integer=isinstance(default, int)
+                                                           and not isinstance(default, bool)))
         self.settings = {name: self.get_parameter(name).value for name in PARAMETERS}
-        self.settings.update({k: v for k, v in overrides.items() if v is not None})
+        for name in TOPIC_PARAMETERS:
+            self.settings[name] = self.resolve_topic_name(self.settings[name])
 
     def run(self) -> None:
         s = self.settings
@@ -140,7 +151,7 @@ class Progress:
 def parse_arguments(argv: list[str]) -> dict:
     parser = argparse.ArgumentParser(prog="trainer_node", description=__doc__.splitlines()[0])
     parser.add_argument("bag", nargs="?", default=None, help=PARAMETERS["bag"][1])
-    for name, (default, text) in PARAMETERS.items():
+    for name, (default, text, *_) in PARAMETERS.items():
         if name == "bag":
             continue
         flag = "--" + name.replace("_", "-")
@@ -155,7 +166,9 @@ def main(args=None) -> int:
     argv = sys.argv if args is None else args
     overrides = parse_arguments(rclpy.utilities.remove_ros_args(argv)[1:])
     rclpy.init(args=argv)
-    node = TrainerNode(overrides)
+    node = create_or_report("trainer_node", lambda: TrainerNode(overrides))
+    if node is None:
+        return 1
     try:
         node.run()
         return 0
