@@ -26,27 +26,28 @@ import psutil
 
 from svm_friction_ros.launch import NodeRun, config_file, node_executable, ros_environment
 
+# the naive baseline's QoS: best effort, depth 1, on the state and the command (rclpy's overrides)
+BEST_EFFORT = {f"qos_overrides./servo/{topic}.{end}.{policy}": value
+               for topic in ("state", "command") for end in ("publisher", "subscription")
+               for policy, value in (("reliability", "best_effort"), ("depth", 1))}
 # name: (what it is, parameters of both nodes)
 VARIANTS = {
     "baseline": ("default executor, create_timer(1 ms), best-effort depth 1",
-                 {"executor": "single_threaded", "realtime_loop": "ros_timer",
-                  "qos.reliability": "best_effort"}),
+                 {"executor": "single_threaded", "realtime_loop": "ros_timer", **BEST_EFFORT}),
     "events": ("EventsExecutor, deadline clock in the executor's thread, reliable QoS",
-               {"executor": "events", "realtime_loop": "deadline", "qos.reliability": "reliable"}),
+               {"executor": "events", "realtime_loop": "deadline"}),
     "events_timer": ("EventsExecutor, its 1 ms timer as the sample clock (one thread), reliable QoS",
-                     {"executor": "events", "realtime_loop": "ros_timer", "qos.reliability": "reliable"}),
+                     {"executor": "events", "realtime_loop": "ros_timer"}),
     "fifo_timer": ("events_timer + SCHED_FIFO 50 for every thread of both nodes",
-                   {"executor": "events", "realtime_loop": "ros_timer", "qos.reliability": "reliable",
-                    "realtime_priority": 50}),
+                   {"executor": "events", "realtime_loop": "ros_timer", "realtime_priority": 50}),
     "fifo": ("events + SCHED_FIFO 50 for every thread of both nodes (skip after an overrun)",
-             {"executor": "events", "realtime_loop": "deadline", "qos.reliability": "reliable",
-              "realtime_priority": 50}),
+             {"executor": "events", "realtime_loop": "deadline", "realtime_priority": 50}),
     "fifo_catch_up": ("fifo, but the deadline clock runs missed samples at once after an overrun",
-                      {"executor": "events", "realtime_loop": "deadline", "qos.reliability": "reliable",
-                       "realtime_priority": 50, "realtime_overrun": "catch_up"}),
+                      {"executor": "events", "realtime_loop": "deadline", "realtime_priority": 50,
+                       "realtime_overrun": "catch_up"}),
     "fifo_pinned": ("fifo + plant on CPU 0, controller on CPU 1",
-                    {"executor": "events", "realtime_loop": "deadline", "qos.reliability": "reliable",
-                     "realtime_priority": 50, "cpu": {"plant_node": 0, "controller_node": 1}}),
+                    {"executor": "events", "realtime_loop": "deadline", "realtime_priority": 50,
+                     "cpu": {"plant_node": 0, "controller_node": 1}}),
 }
 PLANT_ONLY = {"realtime_loop", "realtime_overrun"}
 WARMUP = 5.0  # s before the first RSS sample: imports and DDS discovery settle

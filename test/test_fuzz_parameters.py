@@ -63,7 +63,7 @@ POSITIVE_CONTROLLER = ["kp", "kd", "reference.frequency", "stale_state_timeout",
 FINITE_CONTROLLER = ["reference.amplitude", "reference.offset", "nominal_mass"]
 CHOICE_CONTROLLER = {"compensation": ("none", "svm"), "compensation_input": ("measured", "desired"),
                      "reference.type": ("sine", "staircase")}
-READ_ONLY_CONTROLLER = {"executor": TEXT, "qos.reliability": TEXT,
+READ_ONLY_CONTROLLER = {"executor": TEXT, "qos_overrides./servo/state.subscription.reliability": TEXT,
                         "cpu": st.integers(-1, 1023), "report_file": TEXT}
 
 # plant_node: three live, ranged parameters; all others read-only
@@ -75,7 +75,8 @@ READ_ONLY_PLANT = {"system": st.sampled_from(["lugre", "stribeck", "lugre_nomina
                    "sample_period": st.floats(1e-4, 0.1), "duration": st.floats(0.0, 1e6),
                    "realtime_loop": st.sampled_from(["deadline_thread", "ros_timer"]),
                    "executor": st.sampled_from(["events", "single_threaded"]),
-                   "qos.reliability": st.sampled_from(["reliable", "best_effort"]),
+                   "qos_overrides./servo/state.publisher.reliability": st.sampled_from(["reliable",
+                                                                                        "best_effort"]),
                    "hardware.torque_limit": st.floats(0.1, 10.0), "hardware.seed": st.integers(0, 99),
                    "cpu": st.integers(-1, 1023), "report_file": TEXT}
 

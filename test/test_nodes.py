@@ -409,3 +409,24 @@ def test_every_loop_node_runs_under_use_sim_time_with_the_plant_publishing_clock
     assert list(np.round(states.stamp * 1000).astype(int)) == list(range(2001))
     assert clock_times == [k * 1_000_000 for k in range(2001)]
     assert clock and all(time_ns(m.clock) % 1_000_000 == 0 for m in clock)
+
+
+def test_qos_overrides_from_a_parameter_file_change_the_loop_topics_qos(ros_graph, ros_probe, tmp_path):
+    """rclpy's `qos_overrides.<topic>.publisher.*` in a parameter file: the plant's state publisher
+    is then best effort (as the graph shows it), its depth the file's, the other topics unchanged."""
+    overrides = tmp_path / "qos.yaml"
+    overrides.write_text(yaml.safe_dump({"/**/plant_node": {"ros__parameters": {"qos_overrides": {
+        "/servo/state": {"publisher": {"reliability": "best_effort", "depth": 7}}}}}}))
+    ros_graph.start("plant_node", SYSTEM1, extra_ros_args=["--params-file", str(overrides)])
+
+    def offered(topic):
+        return [i.qos_profile.reliability for i in ros_probe.node.get_publishers_info_by_topic(topic)]
+
+    ros_probe.spin_until(lambda: offered("/servo/state") and offered("/servo/friction"), STARTUP,
+                         "the plant's publishers in the graph")
+    assert offered("/servo/state") == [ReliabilityPolicy.BEST_EFFORT]
+    assert offered("/servo/friction") == [ReliabilityPolicy.RELIABLE]
+    assert ros_probe.get_parameters("plant_node", ["qos_overrides./servo/state.publisher.depth",
+                                                   "qos_overrides./servo/command.subscription.reliability"]) \
+        == {"qos_overrides./servo/state.publisher.depth": 7,
+            "qos_overrides./servo/command.subscription.reliability": "reliable"}

@@ -28,13 +28,13 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import JointState
 
 from svm_friction_ros.files import ensure_writable
 
 JOINT_NAME = "servo"
 EXECUTORS = ("events", "single_threaded")
-RELIABILITIES = ("reliable", "best_effort")
 _PROCESS_START = time.monotonic()
 
 
@@ -69,22 +69,33 @@ def joint_state(*fields: str) -> JointState:
 
 # --- transport --------------------------------------------------------------------------------
 
+QOS_OVERRIDES = QoSOverridingOptions.with_default_policies()   # history, depth, reliability
 PUBLISHER_HISTORY = 2000
 """Samples a reliable loop publisher keeps for readers that have not acknowledged them yet: 2 s at
 1 kHz. A recorder descheduled for longer than the history (10 samples = 10 ms before) lost
 samples in the middle of a run on a loaded 2-core machine; the depth costs only memory."""
 
 
-def loop_qos(reliability: str, publisher: bool = False) -> QoSProfile:
-    """QoS of the loop topics: keep-last; reliable by default so a recorder on the same topics
-    loses nothing, best-effort depth 1 for the naive baseline. Readers keep a short queue (the
-    newest state matters); reliable publishers keep PUBLISHER_HISTORY for slow readers."""
-    policy = ReliabilityPolicy.RELIABLE if reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
-    if reliability != "reliable":
-        depth = 1
-    else:
-        depth = PUBLISHER_HISTORY if publisher else 10
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=policy)
+def loop_qos(publisher: bool = False) -> QoSProfile:
+    """QoS of the loop topics: reliable keep-last, so a recorder on the same topics loses
+    nothing. Readers keep a short queue (the newest state matters); publishers keep
+    PUBLISHER_HISTORY for slow readers. Users change it through rclpy's QoS overrides
+    (QOS_OVERRIDES), e.g. `qos_overrides./servo/state.publisher.reliability: best_effort`."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_HISTORY if publisher else 10,
+                      reliability=ReliabilityPolicy.RELIABLE)
+
+
+def loop_publisher(node, msg_type, topic: str):
+    """A loop topic's publisher, its history, depth and reliability overridable (read-only
+    `qos_overrides.<topic>.publisher.*` parameters, as rosbag2 and ros2_control offer them)."""
+    return node.create_publisher(msg_type, topic, loop_qos(publisher=True),
+                                 qos_overriding_options=QOS_OVERRIDES)
+
+
+def loop_subscription(node, msg_type, topic: str, callback):
+    """A loop topic's subscription, overridable as loop_publisher's (`….subscription.*`)."""
+    return node.create_subscription(msg_type, topic, callback, loop_qos(),
+                                    qos_overriding_options=QOS_OVERRIDES)
 
 
 def make_executor(kind: str):
@@ -200,19 +211,16 @@ def apply_scheduling(cpu: int, priority: int) -> None:
 
 class LoopOptions(NamedTuple):
     executor: str
-    reliability: str
     report_file: str
 
 
 def declare_loop_parameters(node) -> LoopOptions:
-    """The read-only parameters both loop nodes share: executor, QoS, CPU, priority, report;
-    applies the scheduling ones at once."""
+    """The read-only parameters both loop nodes share: executor, CPU, priority, report; applies
+    the scheduling ones at once."""
     declare = node.declare_parameter
     executor = declare("executor", "events", describe(
         "events (C++ EventsExecutor) or single_threaded (rclpy's default)", read_only=True,
         choices=EXECUTORS)).value
-    reliability = declare("qos.reliability", "reliable", describe(
-        "QoS of /servo/state and /servo/command", read_only=True, choices=RELIABILITIES)).value
     cpu = declare("cpu", -1, describe("pin the process to this CPU (-1: no pinning)", low=-1,
                                       high=1023, integer=True, read_only=True)).value
     priority = declare("realtime_priority", 0, describe(
@@ -221,10 +229,9 @@ def declare_loop_parameters(node) -> LoopOptions:
     report_file = declare("report_file", "", describe(
         "write the end-of-run figures here as JSON ('' : none)", read_only=True)).value
     check_choice("executor", executor, EXECUTORS)
-    check_choice("qos.reliability", reliability, RELIABILITIES)
     check_report_file(report_file)
     apply_scheduling_or_warn(node, cpu, priority)
-    return LoopOptions(executor, reliability, report_file)
+    return LoopOptions(executor, report_file)
 
 
 def apply_scheduling_or_warn(node, cpu: int, priority: int) -> None:

@@ -19,7 +19,7 @@ from sensor_msgs.msg import JointState
 from svm_friction_ros.control import COMPENSATION_INPUTS, PDSVMController
 from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, check_positive,
                                            declare_loop_parameters, describe, diagnostic_status,
-                                           joint_state, loop_qos, run_node, stamp_ns, stamp_seconds,
+                                           joint_state, loop_publisher, loop_subscription, run_node, stamp_ns, stamp_seconds,
                                            steady_timer, write_report)
 from svm_friction_ros.reference import SineReference, VelocityStaircase
 from svm_friction_ros.stability import sampled_loop_spectral_radius
@@ -84,14 +84,12 @@ class ControllerNode(Node):
         self._settings = self._build_settings(self._live_values())
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        qos = loop_qos(self.options.reliability)
-        publisher_qos = loop_qos(self.options.reliability, publisher=True)
-        self._command_pub = self.create_publisher(JointState, COMMAND, publisher_qos)
-        self._reference_pub = self.create_publisher(JointState, REFERENCE, publisher_qos)
-        self._error_pub = self.create_publisher(JointState, ERROR, publisher_qos)
-        self._estimate_pub = self.create_publisher(JointState, ESTIMATE, publisher_qos)
+        self._command_pub = loop_publisher(self, JointState, COMMAND)
+        self._reference_pub = loop_publisher(self, JointState, REFERENCE)
+        self._error_pub = loop_publisher(self, JointState, ERROR)
+        self._estimate_pub = loop_publisher(self, JointState, ESTIMATE)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
-        self.create_subscription(JointState, STATE, self._on_state, qos)
+        loop_subscription(self, JointState, STATE, self._on_state)
         self._command_msg = joint_state("effort")
         self._reference_msg = joint_state("position", "velocity", "effort")
         self._error_msg = joint_state("position", "velocity")

@@ -31,7 +31,8 @@ from sensor_msgs.msg import JointState
 
 from svm_friction_ros.friction import friction_from_parameters
 from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, declare_loop_parameters,
-                                           describe, diagnostic_status, joint_state, loop_qos,
+                                           describe, diagnostic_status, joint_state, loop_publisher,
+                                           loop_subscription,
                                            reduce_timer_slack, run_node, sample_stamp, stamp_ns,
                                            steady_timer, write_report)
 from svm_friction_ros.loop_clock import CLOCK_MODES, DeadlineClock, PacedClock
@@ -151,14 +152,11 @@ class PlantNode(Node):
         self.finished = Future()
         self.exit_status = 0
 
-        qos = loop_qos(self.options.reliability)
-        publisher_qos = loop_qos(self.options.reliability, publisher=True)
-        self._state_pub = self.create_publisher(JointState, STATE, publisher_qos)
-        self._friction_pub = self.create_publisher(JointState, FRICTION, publisher_qos)
+        self._state_pub = loop_publisher(self, JointState, STATE)
+        self._friction_pub = loop_publisher(self, JointState, FRICTION)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
-        self._clock_pub = (self.create_publisher(Clock, CLOCK, publisher_qos)
-                           if self.clock_mode == "paced" else None)
-        self._command_sub = self.create_subscription(JointState, COMMAND, self._on_command, qos)
+        self._clock_pub = loop_publisher(self, Clock, CLOCK) if self.clock_mode == "paced" else None
+        self._command_sub = loop_subscription(self, JointState, COMMAND, self._on_command)
         self._state_msg = joint_state("position", "velocity", "effort")
         self._friction_msg = joint_state("velocity", "effort")
 
