@@ -103,12 +103,15 @@ def main() -> int:
     for name, results in runs.items():
         in_process = [r["in_process"] for r in results]
         process = [r["process"] for r in results]
-        print(f"{name:18s} median: in-test-process observer {statistics.median(in_process):.2f} s, "
-              f"observer process {statistics.median(process):.2f} s, max {max(in_process + process):.2f} s; "
-              f"{sum(t > 2.0 for t in in_process)} / {len(results)} in-process and "
-              f"{sum(t > 2.0 for t in process)} / {len(results)} process observers took over 2 s")
-    worst = {name: max(max(r["in_process"], r["process"]) for r in results) for name, results in runs.items()}
-    print(f"worst discovery, package profile / defaults: ×{worst['package profile'] / worst['Fast DDS defaults']:.2f}")
+        print(f"{name:18s} median: in-test-process observer {statistics.median(in_process):.2f} "
+              f"s, observer process {statistics.median(process):.2f} s, max "
+              f"{max(in_process + process):.2f} s; {sum(t > 2.0 for t in in_process)} / "
+              f"{len(results)} in-process and {sum(t > 2.0 for t in process)} / {len(results)} "
+              "process observers took over 2 s")
+    worst = {name: max(max(r["in_process"], r["process"]) for r in results)
+             for name, results in runs.items()}
+    print("worst discovery, package profile / defaults: "
+          f"×{worst['package profile'] / worst['Fast DDS defaults']:.2f}")
     return 0
 
 

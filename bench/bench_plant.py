@@ -63,8 +63,10 @@ def best_of(repeats, run, *args):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds (default 20)")
-    parser.add_argument("--repeats", type=int, default=3, help="timing repeats of the plant (best is kept)")
+    parser.add_argument("--duration", type=float, default=20.0,
+                        help="simulated seconds (default 20)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="timing repeats of the plant (best is kept)")
     args = parser.parse_args()
     samples = round(args.duration / PERIOD)
     systems = [
@@ -75,14 +77,16 @@ def main():
     ]
     print(f"paper PD run, {args.duration:g} s = {samples} samples of 1 ms; "
           f"reference rtol {ref.RTOL:g}, atol {ref.ATOL:g}\n")
-    print("| system | integrator | µs / sample | × faster than reference | max abs(x − x_ref) [rad] |")
+    print("| system | integrator | µs / sample | × faster than reference | max abs(x − x_ref) "
+          "[rad] |")
     print("|---|---|---:|---:|---:|")
     for name, mass, friction, reference_run, reference_name in systems:
         reference, reference_seconds = timed(reference_run)
         reference_us = reference_seconds / samples * 1e6
         rows = [(reference_name, reference_us, 0.0)]
         for tolerance in (1e-8, DEFAULT_TOLERANCE, 1e-12):
-            positions, seconds = best_of(args.repeats, plant_positions, mass, friction, samples, tolerance)
+            positions, seconds = best_of(args.repeats, plant_positions, mass, friction, samples,
+                                         tolerance)
             label = f"ServoPlant DP5(4), tol {tolerance:g}"
             label += " (default)" if tolerance == DEFAULT_TOLERANCE else ""
             rows.append((label, seconds / samples * 1e6, np.max(np.abs(positions - reference))))

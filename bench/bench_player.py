@@ -50,11 +50,13 @@ def replay(bag: Path, priority: int, env: dict, folder: Path, timeout: float) ->
     folder.mkdir(parents=True)
     report = folder / "player.json"
     recorder = NodeRun("recorder_node", [node_executable("recorder_node"), "--ros-args", "-p",
-                                         f"output:={folder / 'bag'}", "-p", "include_regex:=/servo/state"],
+                                         f"output:={folder / 'bag'}", "-p",
+                                         "include_regex:=/servo/state"],
                        env, folder)
     player = NodeRun("player_node", [node_executable("player_node"), "--ros-args",
                                      "-p", f"bag:={bag}", "-p", "wait_for_subscribers:=1",
-                                     "-p", "start_delay:=0.5", "-p", f"realtime_priority:={priority}",
+                                     "-p", "start_delay:=0.5", "-p",
+                                     f"realtime_priority:={priority}",
                                      "-p", f"report_file:={report}"], env, folder)
     deadline = time.monotonic() + timeout
     while player.alive() and time.monotonic() < deadline:
@@ -71,7 +73,8 @@ def main(argv=None) -> int:
     parser.add_argument("--duration", type=float, default=20.0, help="seconds of bag per replay")
     parser.add_argument("--rounds", type=int, default=2, help="replays per variant, alternating")
     parser.add_argument("--load", type=int, default=os.cpu_count(),
-                        help="CPU-bound competitor processes during the replays (default: one per CPU)")
+                        help="CPU-bound competitor processes during the replays (default: one per "
+                             "CPU)")
     args = parser.parse_args(argv)
     out = Path(tempfile.mkdtemp(prefix="bench_player_"))
     bag = write_bag(out / "source", args.duration)
@@ -83,11 +86,12 @@ def main(argv=None) -> int:
     try:
         for round_ in range(args.rounds):
             for name, priority in VARIANTS.items():
-                figures = replay(bag, priority, env, out / f"{name}_{round_}", args.duration * 3 + 60)
+                figures = replay(bag, priority, env, out / f"{name}_{round_}",
+                                 args.duration * 3 + 60)
                 results[name].append(figures)
                 print(f"  {name:6s} round {round_}: {figures['published']} published, late by p50 "
-                      f"{figures['lateness_p50_us']:.0f} µs, p99 {figures['lateness_p99_us']:.0f} µs, "
-                      f"max {figures['lateness_max_us']:.0f} µs", flush=True)
+                      f"{figures['lateness_p50_us']:.0f} µs, p99 {figures['lateness_p99_us']:.0f} "
+                      f"µs, max {figures['lateness_max_us']:.0f} µs", flush=True)
     finally:
         for competitor in competitors:
             competitor.kill()
@@ -99,9 +103,11 @@ def main(argv=None) -> int:
     for name, m in medians.items():
         print(f"  {name:22s} {m['lateness_p50_us']:8.0f}  {m['lateness_p99_us']:8.0f}  "
               f"{m['lateness_max_us']:8.0f}")
-    ratio = {key: medians["fifo"][key] / medians["normal"][key] if medians["normal"][key] else float("nan")
+    ratio = {key: medians["fifo"][key] / medians["normal"][key] if medians["normal"][key]
+             else float("nan")
              for key in ("lateness_p99_us", "lateness_max_us")}
-    print(f"  fifo / normal           p99 ×{ratio['lateness_p99_us']:.3f}, max ×{ratio['lateness_max_us']:.3f}")
+    print(f"  fifo / normal           p99 ×{ratio['lateness_p99_us']:.3f}, max "
+          f"×{ratio['lateness_max_us']:.3f}")
     return 0
 
 

@@ -52,7 +52,8 @@ def main() -> int:
     parser.add_argument("--chunk-size", type=int, default=256 * 1024)
     parser.add_argument("--kill", action="store_true", help="SIGKILL the recorder, then repair")
     parser.add_argument("--domain-id", type=int, default=231,
-                        help="default 231: tests use 1..149 and the soak 150..230, so none is shared")
+                        help="default 231: tests use 1..149 and the soak 150..230, so none is "
+                             "shared")
     args = parser.parse_args()
     env, work = ros_env(args.domain_id), Path(tempfile.mkdtemp(prefix="bench_recorder_"))
     bag, log = work / "bench", work / "recorder.log"
@@ -65,7 +66,8 @@ def main() -> int:
         try:
             wait_for_text(log, "recording to", 60)
             process = psutil.Process(recorder.pid)
-            topics = [arg for k in range(args.topics) for arg in ("--topic", f"/bench/t{k}:reliable")]
+            topics = [arg for k in range(args.topics)
+                      for arg in ("--topic", f"/bench/t{k}:reliable")]
             publisher = subprocess.Popen(
                 [sys.executable, str(REPO / "test" / "test_recorder.py"), "publish", *topics,
                  "--count", str(count), "--rate", str(args.rate)], env=env, stdout=subprocess.PIPE)
@@ -88,11 +90,11 @@ def main() -> int:
         size = reader.path.stat().st_size
     published = count * args.topics
     cpu = (cpu_after.user + cpu_after.system) - (cpu_before.user + cpu_before.system)
-    print(f"{args.topics} topics x {args.rate:.0f} Hz x {args.duration:.0f} s, chunk {args.chunk_size} B"
-          f"{', SIGKILL + bag_repair' if args.kill else ''}")
+    print(f"{args.topics} topics x {args.rate:.0f} Hz x {args.duration:.0f} s, chunk "
+          f"{args.chunk_size} B{', SIGKILL + bag_repair' if args.kill else ''}")
     print(f"published {published}, recorded {recorded}, lost {published - recorded}")
-    print(f"recorder CPU {100 * cpu / wall:.1f} % of one core, {1e6 * cpu / max(recorded, 1):.1f} us "
-          f"per message; peak RSS {peak_rss / 2**20:.0f} MiB")
+    print(f"recorder CPU {100 * cpu / wall:.1f} % of one core, {1e6 * cpu / max(recorded, 1):.1f} "
+          f"us per message; peak RSS {peak_rss / 2**20:.0f} MiB")
     print(f"bag {size / 2**20:.2f} MiB, {size / max(recorded, 1):.1f} bytes per message "
           f"(zstd chunks); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     return 0

@@ -167,7 +167,8 @@ def ros2_param_get(processes: Processes, env: dict, node: str, name: str, stop,
     output = tempfile.TemporaryFile()
     timeout = ["--timeout", f"{verb_timeout:g}"] if verb_timeout > 0 else []
     no_daemon = [] if daemon else ["--no-daemon"]
-    proc = processes.popen([str(ROS2), "param", "get", *no_daemon, *timeout, f"/{node}", name], env=env,
+    proc = processes.popen([str(ROS2), "param", "get", *no_daemon, *timeout, f"/{node}", name],
+                           env=env,
                            stdout=output, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     schedstat, status, usage, ended_by = None, None, None, None
     while True:
@@ -258,9 +259,11 @@ class Bench:
         self.diag_node = rclpy.create_node("bench_services_diagnostics", context=self.context)
         self.diag_executor = SingleThreadedExecutor(context=self.context)
         self.diag_executor.add_node(self.diag_node)
-        self.diagnostics: list[tuple[float, float, int, int]] = []   # (arrival, stamp, sample, level)
+        # (arrival, stamp, sample, level)
+        self.diagnostics: list[tuple[float, float, int, int]] = []
         self._lock = threading.Lock()
-        self.diag_node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 100)
+        self.diag_node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics,
+                                           100)
         self._running = True
         self._thread = threading.Thread(target=self._spin_diagnostics, daemon=True)
         self._thread.start()
@@ -311,7 +314,8 @@ class Bench:
         for client in self.clients.values():
             self.client_node.destroy_client(client)
         started = time.monotonic()
-        self.clients = {node: self.client_node.create_client(GetParameters, f"/{node}/get_parameters")
+        self.clients = {node: self.client_node.create_client(GetParameters,
+                                                             f"/{node}/get_parameters")
                         for node in NODES}
         taken = {}
         for node, client in self.clients.items():
@@ -402,7 +406,8 @@ class Bench:
         return {node: {"latencies": s["latencies"], "given_up": s["given_up"], "wrong": s["wrong"],
                        "pending_at_stop": s.get("pending_at_stop", 0), "stopped": stopped,
                        "last_answer_s": s.get("last_answer_s"),
-                       "oldest_pending_s": time.monotonic() - s["sent"] if s.get("pending_at_stop") else None}
+                       "oldest_pending_s": time.monotonic() - s["sent"]
+                       if s.get("pending_at_stop") else None}
                 for node, s in state.items()}
 
     def close(self) -> None:
@@ -425,7 +430,8 @@ def node_command(variant: str, node: str, report: Path) -> list[str]:
     command = [node_executable(node), "--ros-args", "--params-file", str(config_file(1)),
                *node_parameters(args, node, report)]
     if not VARIANTS[variant][4] and node == "controller_node":   # a controller with no plant
-        command += ["-r", "/servo/state:=/bench_idle/state", "-r", "/servo/command:=/bench_idle/command"]
+        command += ["-r", "/servo/state:=/bench_idle/state", "-r",
+                    "/servo/command:=/bench_idle/command"]
     return command
 
 
@@ -462,7 +468,8 @@ class VariantNodes:
         except RuntimeError as error:
             lines = self.exit_lines()
             self.stop()
-            raise StartFailed(f"{error}, {time.monotonic() - started:.1f} s after the start", lines) \
+            raise StartFailed(f"{error}, {time.monotonic() - started:.1f} s after the start",
+                              lines) \
                 from error
         except BaseException:
             self.stop()
@@ -472,10 +479,12 @@ class VariantNodes:
         """Stop both (the plant first); their reports and exit statuses."""
         self.watch.close()
         self.processes.stop_nodes([self.runs[n] for n in ("plant_node", "controller_node")])
-        final = {node: json.loads(p.read_text()) if p.exists() else {} for node, p in self.reports.items()}
+        final = {node: json.loads(p.read_text()) if p.exists() else {}
+                 for node, p in self.reports.items()}
         return {"exit_status": {node: run.proc.returncode for node, run in self.runs.items()},
                 "plant_report": {k: final["plant_node"].get(k) for k in (
-                    "samples_integrated", "achieved_rate_hz", "command_timeouts", "watchdog_samples",
+                    "samples_integrated", "achieved_rate_hz", "command_timeouts",
+                    "watchdog_samples",
                     "fresh_command_fraction", "overruns", "bad_commands")},
                 "controller_commands": final["controller_node"].get("commands_published")}
 
@@ -490,7 +499,8 @@ def run_variant(variant: str, round_: int, loaded_first: bool, bench: Bench, pro
     stop the nodes. A node that exits ends its phase there (what was measured up to then is
     kept, and the exit recorded); the nodes are then started afresh for the other phase.
     """
-    shutil.rmtree(folder, ignore_errors=True)              # this bench's own output of a former run
+    # this bench's own output of a former run
+    shutil.rmtree(folder, ignore_errors=True)
     folder.mkdir(parents=True)
     phases, of_start, nodes, starts = [], [], None, 0
     try:
@@ -520,7 +530,8 @@ def run_variant(variant: str, round_: int, loaded_first: bool, bench: Bench, pro
                     phase["seconds"] = min(phase["seconds"], max(stopped, 0.0))
                     start = phase["start_monotonic"]
                     phase["diagnostics"] = diagnostic_figures(
-                        [d for d in phase["_diagnostic_items"] if d[0] <= start + phase["seconds"]],
+                        [d for d in phase["_diagnostic_items"]
+                         if d[0] <= start + phase["seconds"]],
                         start, start + phase["seconds"])
                 figures = nodes.stop()
                 for p in of_start:
@@ -596,7 +607,8 @@ def run_phase(variant: str, round_: int, loaded: bool, bench: Bench, processes: 
             "calls": calls, "cli": cli, "diagnostics": diagnostic_figures(diagnostics, start, end),
             "diagnostics_received": raw, "node_cpu_percent": node_cpu,
             "loadavg_1min": load, "cpu_busy_percent": cpu_busy, "node_died": died,
-            "node_died_after_s": died_after, "start_monotonic": start, "_diagnostic_items": diagnostics}
+            "node_died_after_s": died_after, "start_monotonic": start,
+            "_diagnostic_items": diagnostics}
 
 
 def diagnostic_figures(items: list, start: float, end: float) -> dict:
@@ -645,21 +657,25 @@ def summarize(phases: list[dict], variants: list[str]) -> dict:
             entry = {"rounds": len(group), "nodes": {}, "exits": []}
             for p in every:
                 if p.get("start_failed"):
-                    lines = "; ".join(f"{n}: {line}" for n, line in p.get("exit_lines", {}).items())
-                    entry["exits"].append(f"round {p['round'] + 1}: not measured, {p['start_failed']}"
-                                          f" — {lines}")
+                    lines = "; ".join(f"{n}: {line}"
+                                      for n, line in p.get("exit_lines", {}).items())
+                    entry["exits"].append(f"round {p['round'] + 1}: not measured, "
+                                          f"{p['start_failed']} — {lines}")
                 elif p.get("node_died"):
-                    lines = "; ".join(f"{n}: {line}" for n, line in p.get("exit_lines", {}).items())
+                    lines = "; ".join(f"{n}: {line}"
+                                      for n, line in p.get("exit_lines", {}).items())
                     logged = ", ".join(f"{n}'s error line at {t:.1f} s"
                                        for n, t in p.get("error_line_after_s", {}).items())
                     answers = ", ".join(
                         f"{n.split('_')[0]} answered last at "
-                        + (f"{c['last_answer_s']:.1f} s" if c["last_answer_s"] is not None else "— (none)")
+                        + (f"{c['last_answer_s']:.1f} s" if c["last_answer_s"] is not None
+                           else "— (none)")
                         + (f", a call pending {c['oldest_pending_s']:.1f} s at the exit"
                            if c["oldest_pending_s"] else "")
                         for n, c in p["calls"].items())
-                    entry["exits"].append(f"round {p['round'] + 1}: {p['node_died']} {p['node_died_after_s']:.1f} s "
-                                          f"into the phase ({logged}; {answers}) — {lines}")
+                    entry["exits"].append(f"round {p['round'] + 1}: {p['node_died']} "
+                                          f"{p['node_died_after_s']:.1f} s into the phase "
+                                          f"({logged}; {answers}) — {lines}")
             for node in NODES:
                 latencies = [x for p in group for x in p["calls"][node]["latencies"]]
                 entry["nodes"][node] = {
@@ -680,7 +696,8 @@ def summarize(phases: list[dict], variants: list[str]) -> dict:
                 "cpu_median_s": median(c["cpu_seconds"] for c in good),
                 "main_thread_runqueue_median_s": median(c["main_thread_runqueue_s"] for c in good),
                 "main_thread_slept_median_s": median(
-                    c["seconds"] - c["main_thread_cpu_s"] - c["main_thread_runqueue_s"] for c in good),
+                    c["seconds"] - c["main_thread_cpu_s"] - c["main_thread_runqueue_s"]
+                    for c in good),
                 "failures": [f"{c['output']} ({c['seconds']:.1f} s)" for c in cli if not c["ok"]]}
             diag = [p["diagnostics"] for p in group]
             entry["diagnostics"] = {
@@ -693,7 +710,8 @@ def summarize(phases: list[dict], variants: list[str]) -> dict:
             loads = [x for p in group for x in p["loadavg_1min"]]
             entry["loadavg_1min"] = [min(loads, default=math.nan), max(loads, default=math.nan)]
             entry["cpu_busy_percent"] = median(p["cpu_busy_percent"] for p in group)
-            entry["node_cpu_percent"] = {n: median(p["node_cpu_percent"][n] for p in group) for n in NODES}
+            entry["node_cpu_percent"] = {n: median(p["node_cpu_percent"][n] for p in group)
+                                         for n in NODES}
             summary[f"{variant}/{'loaded' if loaded else 'unloaded'}"] = entry
     for key, entry in summary.items():
         base = summary.get(f"{BASELINE}/{key.split('/')[1]}")
@@ -726,36 +744,44 @@ def ms(seconds: float) -> str:
 
 def print_tables(summary: dict, verb_timeout: float, daemon: bool = False) -> None:
     verb = f" --timeout {verb_timeout:g}" if verb_timeout > 0 else ""
-    print("\n(a) persistent rclpy client, get_parameters every ~50 ms — latency [ms]; lost: given up "
-          "after --give-up s (pending when a node exited: +n)")
+    print("\n(a) persistent rclpy client, get_parameters every ~50 ms — latency [ms]; lost: given "
+          "up after --give-up s (pending when a node exited: +n)")
     print(f"{'variant/load':<22} {'node':<11} {'calls':>6} {'p50':>7} {'p99':>7} {'max':>8} "
           f"{'>1s':>4} {'lost':>5} {'p99/idle':>8}")
     for key, entry in summary.items():
         for node in NODES:
             n = entry["nodes"][node]
-            lost = f"{n['given_up']}" + (f"+{n['pending_at_exit']}" if n["pending_at_exit"] else "")
+            lost = f"{n['given_up']}" + (f"+{n['pending_at_exit']}" if n["pending_at_exit"]
+                                         else "")
             print(f"{key:<22} {node.split('_')[0]:<11} {n['answered']:>6} {ms(n['p50_s']):>7} "
                   f"{ms(n['p99_s']):>7} {ms(n['max_s']):>8} {n['over_1s']:>4} {lost:>5} "
                   f"{n.get('p99_vs_idle', math.nan):>8.2f}")
-    print(f"\n(b) `ros2 param get{'' if daemon else ' --no-daemon'}{verb} /plant_node watchdog_timeout` [s]: wall time of the runs "
-          "that printed the value (min, median, max), the verb's CPU time, its main thread's run-queue "
-          "wait and sleep (medians), min and median vs idle under the same load, median ratio; (c) plant /diagnostics: messages, "
-          "largest gap by arrival and by stamp [s] (up to a node's error line), not-OK statuses; "
-          "the loop's samples/s; 1-min load average; machine CPU busy %; plant/controller CPU %")
-    print(f"{'variant/load':<22} {'runs':>4} {'fail':>4} {'min':>5} {'median':>6} {'max':>6} {'cpu':>5} "
-          f"{'runq':>5} {'slept':>5} {'Δmin':>6} {'Δmed':>6} {'ratio':>5} | {'diag':>4} {'gap':>6} {'stamp':>6} {'!ok':>3} | "
-          f"{'samples/s':>9} {'load1':>9} {'cpu%':>4} {'nodes%':>7} | meets: client cli diag")
+    print(f"\n(b) `ros2 param get{'' if daemon else ' --no-daemon'}{verb} /plant_node "
+          "watchdog_timeout` [s]: wall time of the runs that printed the value (min, median, "
+          "max), the verb's CPU time, its main thread's run-queue wait and sleep (medians), min "
+          "and median vs idle under the same load, median ratio; (c) plant /diagnostics: "
+          "messages, largest gap by arrival and by stamp [s] (up to a node's error line), not-OK "
+          "statuses; the loop's samples/s; 1-min load average; machine CPU busy %; "
+          "plant/controller CPU %")
+    print(f"{'variant/load':<22} {'runs':>4} {'fail':>4} {'min':>5} {'median':>6} {'max':>6} "
+          f"{'cpu':>5} {'runq':>5} {'slept':>5} {'Δmin':>6} {'Δmed':>6} {'ratio':>5} | "
+          f"{'diag':>4} {'gap':>6} {'stamp':>6} {'!ok':>3} | {'samples/s':>9} {'load1':>9} "
+          f"{'cpu%':>4} {'nodes%':>7} | meets: client cli diag")
     for key, entry in summary.items():
         c, d, m = entry["cli"], entry["diagnostics"], entry.get("meets", {})
         nodes_cpu = "/".join(f"{entry['node_cpu_percent'][n]:.0f}" for n in NODES)
         verdict = " ".join(f"{'yes' if m.get(k) else 'NO':>{w}}" for k, w in
                            (("client", 6), ("ros2_param_get", 3), ("diagnostics_1hz", 4)))
-        print(f"{key:<22} {c['runs']:>4} {c['failed']:>4} {c['min_s']:>5.2f} {c['median_s']:>6.2f} "
-              f"{c['max_s']:>6.2f} {c['cpu_median_s']:>5.2f} {c['main_thread_runqueue_median_s']:>5.2f} "
-              f"{c['main_thread_slept_median_s']:>5.2f} {c.get('min_minus_idle_s', math.nan):>+6.2f} "
-              f"{c.get('median_minus_idle_s', math.nan):>+6.2f} {c.get('median_vs_idle', math.nan):>5.2f} | "
-              f"{d['received']:>4} {d['gap_max_s']:>6.2f} {d['stamp_gap_max_s']:>6.2f} {d['not_ok']:>3} | "
-              f"{d['loop_samples_per_s']:>9.0f} {entry['loadavg_1min'][0]:>4.1f}-{entry['loadavg_1min'][1]:<4.1f} "
+        print(f"{key:<22} {c['runs']:>4} {c['failed']:>4} {c['min_s']:>5.2f} "
+              f"{c['median_s']:>6.2f} {c['max_s']:>6.2f} {c['cpu_median_s']:>5.2f} "
+              f"{c['main_thread_runqueue_median_s']:>5.2f} "
+              f"{c['main_thread_slept_median_s']:>5.2f} "
+              f"{c.get('min_minus_idle_s', math.nan):>+6.2f} "
+              f"{c.get('median_minus_idle_s', math.nan):>+6.2f} "
+              f"{c.get('median_vs_idle', math.nan):>5.2f} | {d['received']:>4} "
+              f"{d['gap_max_s']:>6.2f} {d['stamp_gap_max_s']:>6.2f} {d['not_ok']:>3} | "
+              f"{d['loop_samples_per_s']:>9.0f} "
+              f"{entry['loadavg_1min'][0]:>4.1f}-{entry['loadavg_1min'][1]:<4.1f} "
               f"{entry['cpu_busy_percent']:>4.0f} {nodes_cpu:>7} | {verdict}")
         for failure in c["failures"]:
             print(f"  ros2 param get failed: {failure}")
@@ -771,22 +797,25 @@ def parse_arguments(argv=None) -> argparse.Namespace:
     parser.add_argument("--duration", type=float, default=5.0,
                         help="seconds of parameter calls per variant, load and round")
     parser.add_argument("--rounds", type=int, default=2, help="rounds over all variants")
-    parser.add_argument("--cli-repeats", type=int, default=2, help="`ros2 param get` runs per phase")
+    parser.add_argument("--cli-repeats", type=int, default=2,
+                        help="`ros2 param get` runs per phase")
     parser.add_argument("--verb-timeout", type=float, default=5.0,
-                        help="`ros2 param get --timeout`: how long the verb waits for the node to be "
-                             "discovered (0: the verb's default, 1 s, which on this loaded 2-core "
-                             "machine failed with 'Node not found' in about half the runs, against "
-                             "the idle node too)")
+                        help="`ros2 param get --timeout`: how long the verb waits for the node to "
+                             "be discovered (0: the verb's default, 1 s, which on this loaded "
+                             "2-core machine failed with 'Node not found' in about half the runs, "
+                             "against the idle node too)")
     parser.add_argument("--daemon", action="store_true",
-                        help="`ros2 param get` through a ros2 daemon on the bench's domain (started "
-                             "and stopped here), as a user's shell has one, instead of --no-daemon")
+                        help="`ros2 param get` through a ros2 daemon on the bench's domain "
+                             "(started and stopped here), as a user's shell has one, instead of "
+                             "--no-daemon")
     parser.add_argument("--interval", type=float, default=0.05, help="s between a node's calls")
     parser.add_argument("--give-up", type=float, default=5.0,
                         help="s after which a call counts as unanswered (and is dropped)")
     parser.add_argument("--variants", default=",".join(DEFAULT_VARIANTS),
                         help=f"comma list of {', '.join(VARIANTS)} (idle is always included)")
     parser.add_argument("--domain-id", type=int,
-                        help="ROS_DOMAIN_ID (default: 231 or 232, outside the tests' and soak's ranges)")
+                        help="ROS_DOMAIN_ID (default: 231 or 232, outside the tests' and soak's "
+                             "ranges)")
     parser.add_argument("--out", type=Path, default=REPO / "out" / "bench_services",
                         help="node logs and reports")
     parser.add_argument("--json", type=Path, default=REPO / "out" / "bench_services.json",
@@ -815,7 +844,8 @@ def main(argv=None) -> int:
         random.Random(os.getpid() * 7919 + time.monotonic_ns()).choice((231, 232))
     env = ros_environment(domain_id, "localhost")
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
-                                           "RMW_IMPLEMENTATION", "FASTRTPS_DEFAULT_PROFILES_FILE")})
+                                           "RMW_IMPLEMENTATION",
+                                           "FASTRTPS_DEFAULT_PROFILES_FILE")})
     cli_env = cli_environment(env)
     if args.daemon:
         subprocess.run([str(ROS2), "daemon", "start"], env=cli_env, check=True, timeout=60,
@@ -848,7 +878,8 @@ def main(argv=None) -> int:
                 print(f"round {round_ + 1}/{args.rounds}: {variant} ({VARIANTS[variant][0]}), "
                       f"{'loaded first' if loaded_first else 'unloaded first'} ...", flush=True)
                 try:
-                    result = run_variant(variant, round_, loaded_first, bench, processes, env, cli_env,
+                    result = run_variant(variant, round_, loaded_first, bench, processes, env,
+                                         cli_env,
                                          args, args.out / f"r{round_}_{variant}")
                 except RuntimeError as error:     # a node that did not come up or died: say so
                     print(f"  !! {variant}: {error}", flush=True)
@@ -858,18 +889,22 @@ def main(argv=None) -> int:
                 for p in result:
                     if "calls" not in p:
                         print(f"  {'loaded  ' if p['loaded'] else 'unloaded'} not measured: "
-                              f"{p['start_failed']}: " + "; ".join(p["exit_lines"].values()), flush=True)
+                              f"{p['start_failed']}: " + "; ".join(p["exit_lines"].values()),
+                              flush=True)
                         continue
                     calls = p["calls"]
                     print(f"  {'loaded  ' if p['loaded'] else 'unloaded'} plant max "
                           f"{ms(max(calls['plant_node']['latencies'], default=math.nan))} ms, "
-                          f"controller max {ms(max(calls['controller_node']['latencies'], default=math.nan))}"
-                          f" ms, lost {calls['plant_node']['given_up']}/{calls['controller_node']['given_up']}; "
-                          f"ros2 param get {', '.join('%.2f' % c['seconds'] for c in p['cli'])} s; "
-                          f"diag gap {p['diagnostics']['gap_max_s']:.2f} s; load {p['loadavg_1min'][-1]:.2f}",
+                          "controller max "
+                          f"{ms(max(calls['controller_node']['latencies'], default=math.nan))} "
+                          "ms, lost "
+                          f"{calls['plant_node']['given_up']}/{calls['controller_node']['given_up']}; ros2 param get {', '.join('%.2f' % c['seconds'] for c in p['cli'])} s; "
+                          f"diag gap {p['diagnostics']['gap_max_s']:.2f} s; load "
+                          f"{p['loadavg_1min'][-1]:.2f}",
                           flush=True)
                     if p["node_died"]:
-                        print(f"  !! {p['node_died']} {p['node_died_after_s']:.1f} s into the phase: "
+                        print(f"  !! {p['node_died']} {p['node_died_after_s']:.1f} s into the "
+                              "phase: "
                               + "; ".join(p.get("exit_lines", {}).values()), flush=True)
     except KeyboardInterrupt:
         interrupted = True
@@ -877,7 +912,8 @@ def main(argv=None) -> int:
     finally:
         processes.stop_all()
         if args.daemon:
-            subprocess.run([str(ROS2), "daemon", "stop"], env=cli_env, timeout=60, stdout=subprocess.DEVNULL)
+            subprocess.run([str(ROS2), "daemon", "stop"], env=cli_env, timeout=60,
+                           stdout=subprocess.DEVNULL)
         if bench is not None:
             bench.close()
         sampling.set()

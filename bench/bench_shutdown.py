@@ -50,7 +50,8 @@ def stop_time(executable: str, profile: Path, logs: Path) -> float:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
-    parser.add_argument("--runs", type=int, default=6, help="runs per profile and node, alternating")
+    parser.add_argument("--runs", type=int, default=6,
+                        help="runs per profile and node, alternating")
     parser.add_argument("--logs", type=Path, default=Path("/tmp/bench_shutdown"))
     args = parser.parse_args()
     args.logs.mkdir(parents=True, exist_ok=True)
@@ -65,7 +66,8 @@ def main() -> int:
         for name, profile in order:
             for node in NODES:
                 times[name, node].append(stop_time(node, profile, args.logs))
-                print(f"run {k}, {name}, {node}: exit {times[name, node][-1]:.2f} s after SIGINT", flush=True)
+                print(f"run {k}, {name}, {node}: exit {times[name, node][-1]:.2f} s after SIGINT",
+                      flush=True)
     print()
     for node in NODES:
         medians = {name: statistics.median(times[name, node]) for name in profiles}

@@ -48,7 +48,8 @@ def main(argv=None) -> None:
     print("|---|---:|---:|---:|---:|:---:|")
     for system in SYSTEMS:
         for law, estimator in (("PD", None), ("PD + SVM", model)):
-            loop_s, trajectory = _best_of(args.repeat, run_experiment, system, estimator, args.duration)
+            loop_s, trajectory = _best_of(args.repeat, run_experiment, system, estimator,
+                                          args.duration)
             plant_s, _ = _best_of(args.repeat, _plant_alone, system, trajectory.torque.tolist())
             verdict = "yes" if loop_s * 20.0 / args.duration <= TARGET_SECONDS else "no"
             print(f"| {system} {law} | {loop_s:.3f} | {plant_s:.3f} | {loop_s / plant_s:.2f} | "

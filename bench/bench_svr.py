@@ -204,7 +204,8 @@ def thread_counts(sizes):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--skip-largest", action="store_true", help="leave out 100,000 samples")
     ap.add_argument("--quick", action="store_true", help="only 300 and 1,000 samples")
     ap.add_argument("--tracemalloc", action="store_true",

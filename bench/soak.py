@@ -128,17 +128,21 @@ def recorded_counts(bag: Path) -> dict:
     return {"counts": counts, "first_sample": samples[0] if samples else None,
             "last_sample": samples[-1] if samples else None,
             "distinct_samples": len(set(samples)),
-            "gap_free": samples == list(range(samples[0], samples[0] + len(samples))) if samples else False}
+            "gap_free": samples == list(range(samples[0], samples[0] + len(samples))) if samples
+            else False}
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--minutes", type=float, default=10.0, help="sample time to run (default 10)")
+    parser.add_argument("--minutes", type=float, default=10.0,
+                        help="sample time to run (default 10)")
     parser.add_argument("--clock-mode", choices=CLOCK_MODES, default="paced")
     parser.add_argument("--system", type=int, choices=(1, 2), default=1)
-    parser.add_argument("--every", type=float, default=10.0, help="seconds between samples of the table")
+    parser.add_argument("--every", type=float, default=10.0,
+                        help="seconds between samples of the table")
     parser.add_argument("--out", type=Path, default=REPO / "out" / "soak")
-    parser.add_argument("--domain-id", type=int, default=None, help="default: a random one in 150..230")
+    parser.add_argument("--domain-id", type=int, default=None,
+                        help="default: a random one in 150..230")
     args = parser.parse_args(argv)
 
     out = args.out.resolve()
@@ -176,10 +180,12 @@ def main(argv=None) -> int:
             "-p", f"report_file:={reports['plant_node']}"], env, out)
         plant = runs["plant_node"]
         started = time.monotonic()
-        deadline = started + 2 * duration + 120.0   # a loaded machine runs the plant slower than real time
+        # a loaded machine runs the plant slower than real time
+        deadline = started + 2 * duration + 120.0
         next_row = started + args.every
-        print(f"soak: system {args.system}, {args.minutes:g} min at 1 kHz, domain {domain}, out {out}; "
-              f"load average at start {load_start[0]:.2f} on {os.cpu_count()} CPUs", flush=True)
+        print(f"soak: system {args.system}, {args.minutes:g} min at 1 kHz, domain {domain}, out "
+              f"{out}; load average at start {load_start[0]:.2f} on {os.cpu_count()} CPUs",
+              flush=True)
         while plant.alive() and time.monotonic() < deadline:
             for name, run_ in runs.items():
                 if name != "plant_node" and not run_.alive() and name not in died:
@@ -217,21 +223,25 @@ def main(argv=None) -> int:
                          if reports["controller_node"].exists() else {})
     bag_figures = recorded_counts(bag)
     counts = bag_figures["counts"]
-    published = {"/servo/state": plant_report.get("published"), "/servo/friction": plant_report.get("published"),
+    published = {"/servo/state": plant_report.get("published"),
+                 "/servo/friction": plant_report.get("published"),
                  "/servo/command": controller_report.get("commands_published")}
     print()
-    print("| t [s] | load | rate [Hz] | jitter p99 [µs] | round trip p50 / p99 [µs] | fresh | watchdog | "
-          "compute p99 [µs] | RSS plant / ctrl / rec [MB] |")
+    print("| t [s] | load | rate [Hz] | jitter p99 [µs] | round trip p50 / p99 [µs] | fresh | "
+          "watchdog | compute p99 [µs] | RSS plant / ctrl / rec [MB] |")
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for row in rows:
         print(f"| {row['t_s']:.0f} | {row['load']:.1f} | {row['achieved_rate_hz']:.1f} | "
-              f"{row['period_jitter_p99_us']:.0f} | {row['round_trip_p50_us']:.0f} / {row['round_trip_p99_us']:.0f} | "
-              f"{row['fresh_command_fraction']:.3f} | {row['watchdog_samples']:.0f} | {row['compute_p99_us']:.0f} | "
-              f"{row['rss_plant_node']:.1f} / {row['rss_controller_node']:.1f} / {row['rss_recorder_node']:.1f} |")
+              f"{row['period_jitter_p99_us']:.0f} | {row['round_trip_p50_us']:.0f} / "
+              f"{row['round_trip_p99_us']:.0f} | {row['fresh_command_fraction']:.3f} | "
+              f"{row['watchdog_samples']:.0f} | {row['compute_p99_us']:.0f} | "
+              f"{row['rss_plant_node']:.1f} / {row['rss_controller_node']:.1f} / "
+              f"{row['rss_recorder_node']:.1f} |")
     wall = rows[-1]["t_s"] if rows else math.nan
     silent = sum(not row["plant_diagnostics"] for row in rows)
     if silent:
-        print(f"({silent} of {len(rows)} rows: no plant /diagnostics within 3 s — its timer starved)")
+        print(f"({silent} of {len(rows)} rows: no plant /diagnostics within 3 s — its timer "
+              "starved)")
     print()
     print("| process | RSS first [MB] | RSS last [MB] | growth | CPU [% of one core] |")
     print("|---|---:|---:|---:|---:|")
@@ -239,8 +249,9 @@ def main(argv=None) -> int:
         cpu = [row[f"cpu_{name}"] for row in rows]
         values = [v for v in series if math.isfinite(v)]
         cpu_percent = 100.0 * (cpu[-1] - cpu[0]) / (rows[-1]["t_s"] - rows[0]["t_s"]) if len(rows) > 1 else math.nan
-        print(f"| {name} | {values[0] if values else math.nan:.1f} | {values[-1] if values else math.nan:.1f} | "
-              f"{growth(series):+.1f} % | {cpu_percent:.0f} |")
+        print(f"| {name} | {values[0] if values else math.nan:.1f} | "
+              f"{values[-1] if values else math.nan:.1f} | {growth(series):+.1f} % | "
+              f"{cpu_percent:.0f} |")
     print()
     print("| topic | published | recorded | lost |")
     print("|---|---:|---:|---:|")
@@ -251,18 +262,21 @@ def main(argv=None) -> int:
         lost_total += lost if isinstance(lost, int) else 0
         print(f"| {topic} | {count} | {recorded} | {lost} |")
     print()
-    print(f"bag: /servo/state samples {bag_figures['first_sample']}..{bag_figures['last_sample']}, "
-          f"gap-free: {bag_figures['gap_free']}; other topics: "
+    print("bag: /servo/state samples "
+          f"{bag_figures['first_sample']}..{bag_figures['last_sample']}, gap-free: "
+          f"{bag_figures['gap_free']}; other topics: "
           + ", ".join(f"{t}={n}" for t, n in sorted(counts.items()) if t not in published))
     print(f"plant run: {plant_report.get('samples_integrated')} samples, rate "
-          f"{plant_report.get('achieved_rate_hz', math.nan):.2f} Hz, fresh {plant_report.get('fresh_command_fraction', math.nan):.4f}, "
-          f"jitter p99 {plant_report.get('period_jitter_p99_us', math.nan):.0f} µs, round trip p99 "
-          f"{plant_report.get('round_trip_p99_us', math.nan):.0f} µs, watchdog samples {plant_report.get('watchdog_samples')} "
-          f"(zero torque), overruns {plant_report.get('overruns')}; "
-          f"controller RMS e {controller_report.get('rms_position_error', math.nan):.4g} rad")
+          f"{plant_report.get('achieved_rate_hz', math.nan):.2f} Hz, fresh "
+          f"{plant_report.get('fresh_command_fraction', math.nan):.4f}, jitter p99 "
+          f"{plant_report.get('period_jitter_p99_us', math.nan):.0f} µs, round trip p99 "
+          f"{plant_report.get('round_trip_p99_us', math.nan):.0f} µs, watchdog samples "
+          f"{plant_report.get('watchdog_samples')} (zero torque), overruns "
+          f"{plant_report.get('overruns')}; controller RMS e "
+          f"{controller_report.get('rms_position_error', math.nan):.4g} rad")
     load_end = os.getloadavg()
-    print(f"load average: start {load_start[0]:.2f}, end {load_end[0]:.2f} (1 min), {load_end[2]:.2f} (15 min); "
-          f"wall {wall:.0f} s")
+    print(f"load average: start {load_start[0]:.2f}, end {load_end[0]:.2f} (1 min), "
+          f"{load_end[2]:.2f} (15 min); wall {wall:.0f} s")
     summary = {"rows": rows, "published": published, "recorded": counts, "bag": bag_figures,
                "plant": plant_report, "controller": controller_report,
                "rss_growth_percent": {n: growth(s) for n, s in rss.items()},
@@ -275,8 +289,9 @@ def main(argv=None) -> int:
 
 def format_row(row: dict, header: bool) -> str:
     line = (f"t={row['t_s']:6.0f} s  rate {row['achieved_rate_hz']:7.1f} Hz  jitter p99 "
-            f"{row['period_jitter_p99_us']:5.0f} µs  rtt p99 {row['round_trip_p99_us']:5.0f} µs  fresh "
-            f"{row['fresh_command_fraction']:.3f}  recorded {row['recorded_states']:.0f}  RSS "
+            f"{row['period_jitter_p99_us']:5.0f} µs  rtt p99 {row['round_trip_p99_us']:5.0f} µs  "
+            f"fresh {row['fresh_command_fraction']:.3f}  recorded {row['recorded_states']:.0f}  "
+            "RSS "
             f"{row['rss_plant_node']:.0f}/{row['rss_controller_node']:.0f}/{row['rss_recorder_node']:.0f} MB  "
             f"load {row['load']:.1f}")
     return line

@@ -30,7 +30,8 @@ def loop_namespace(bag: BagReader, namespace: str | None = None) -> str:
         return namespace
     found = loop_namespaces(bag.topics)
     if len(found) > 1:
-        raise BagError(f"{bag.path}: holds the loops of {', '.join(found)}; choose one (--namespace)")
+        raise BagError(f"{bag.path}: holds the loops of {', '.join(found)}; choose one "
+                       "(--namespace)")
     if not found:
         bag.require_topics(*(in_namespace(t) for t in LOOP_TOPICS))   # says which are missing
     return found[0]
@@ -59,9 +60,11 @@ def trajectory_from_bag(path, namespace: str | None = None) -> Trajectory:
     state_of_next = _rows_of(series[STATE].stamp, stamps[1:])
     applied = np.append(series[STATE].effort[state_of_next], np.nan)
     return Trajectory(
-        t=stamps - stamps[0], position=column(STATE, "position"), velocity=column(FRICTION, "velocity"),
+        t=stamps - stamps[0], position=column(STATE, "position"),
+        velocity=column(FRICTION, "velocity"),
         measured_position=column(STATE, "position"), measured_velocity=column(STATE, "velocity"),
-        reference_position=column(REFERENCE, "position"), reference_velocity=column(REFERENCE, "velocity"),
+        reference_position=column(REFERENCE, "position"),
+        reference_velocity=column(REFERENCE, "velocity"),
         reference_acceleration=column(REFERENCE, "effort"),
         position_error=column(ERROR, "position"), velocity_error=column(ERROR, "velocity"),
         friction=column(FRICTION, "effort"), friction_estimate=column(ESTIMATE, "effort"),
@@ -99,14 +102,18 @@ def write_report(bags: list[Path], labels: list[str], out: Path,
     for label, trajectory in runs:
         for quantity in ("position", "velocity"):
             paths[f"{label}_{quantity}"] = plot_tracking(
-                trajectory, quantity, f"{quantity} tracking, {label}", out / f"{label}_{quantity}.png")
-        paths[f"{label}_torque"] = plot_torque(trajectory, f"input torque, {label}", out / f"{label}_torque.png")
-        paths[f"{label}_friction"] = plot_friction(trajectory, f"friction and its estimate, {label}",
+                trajectory, quantity, f"{quantity} tracking, {label}",
+                out / f"{label}_{quantity}.png")
+        paths[f"{label}_torque"] = plot_torque(trajectory, f"input torque, {label}",
+                                               out / f"{label}_torque.png")
+        paths[f"{label}_friction"] = plot_friction(trajectory,
+                                                   f"friction and its estimate, {label}",
                                                    out / f"{label}_friction.png")
     if len(runs) > 1:
         for quantity in ("position", "velocity"):
             paths[f"{quantity}_error_comparison"] = plot_error_comparison(
-                runs, quantity, f"{quantity} error" + (": " + " vs ".join(labels) if len(labels) == 2 else ""),
+                runs, quantity, f"{quantity} error"
+                + (": " + " vs ".join(labels) if len(labels) == 2 else ""),
                 out / f"{quantity}_error_comparison.png")
     rows = [compute_metrics(trajectory, label, window) for label, trajectory in runs]
     paths["metrics_md"] = write_metrics_markdown(out / "metrics.md", rows, window)
@@ -120,7 +127,8 @@ def main(argv=None) -> int:
     parser.add_argument("bags", type=Path, nargs="+", help="bag folders (or .mcap files)")
     parser.add_argument("--labels", nargs="+", help="one name per bag (default: folder names)")
     parser.add_argument("--out", type=Path, default=Path("out/report"))
-    parser.add_argument("--window", type=float, nargs=2, default=DEFAULT_WINDOW, metavar=("FROM", "TO"))
+    parser.add_argument("--window", type=float, nargs=2, default=DEFAULT_WINDOW,
+                        metavar=("FROM", "TO"))
     parser.add_argument("--namespace", help="the loop's namespace, for a bag that holds several "
                                             "(default: the bag's only loop)")
     args = parser.parse_args(argv)

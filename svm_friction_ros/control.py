@@ -92,7 +92,8 @@ class PDSVMController:
     @compensation_input.setter
     def compensation_input(self, value: str) -> None:
         if value not in COMPENSATION_INPUTS:
-            raise ValueError(f"compensation_input must be one of {COMPENSATION_INPUTS}, got {value!r}")
+            raise ValueError(f"compensation_input must be one of {COMPENSATION_INPUTS}, got "
+                             f"{value!r}")
         self._use_measured = value == "measured"
         self._compensation_input = value
 

@@ -59,11 +59,13 @@ def _flat_parameters(law) -> dict[str, float]:
     return flat
 
 
-def _directional(name: str, value: Directional, minimum: float, strict: bool) -> tuple[float, float]:
+def _directional(name: str, value: Directional, minimum: float,
+                 strict: bool) -> tuple[float, float]:
     """A (ẋ > 0, ẋ < 0) pair; a single number means the same value in both directions."""
     if isinstance(value, (list, tuple, np.ndarray)):
         if len(value) != 2:
-            raise ValueError(f"{name} must be a number or a (positive, negative) pair, got {value!r}")
+            raise ValueError(f"{name} must be a number or a (positive, negative) pair, got "
+                             f"{value!r}")
         return (_checked(f"{name}_pos", value[0], minimum, strict),
                 _checked(f"{name}_neg", value[1], minimum, strict))
     same = _checked(name, value, minimum, strict)
@@ -145,14 +147,15 @@ class StribeckFriction:
         self.vs = _directional("vs", vs, 0.0, strict=True)
         for side, suffix in enumerate(("pos", "neg")):
             if self.fc[side] > self.fs[side]:
-                raise ValueError(f"fc_{suffix} must not exceed fs_{suffix} (the Stribeck curve falls "
-                                 f"from stiction to Coulomb), got fs_{suffix}={self.fs[side]:g}, "
-                                 f"fc_{suffix}={self.fc[side]:g}")
+                raise ValueError(f"fc_{suffix} must not exceed fs_{suffix} (the Stribeck curve "
+                                 "falls from stiction to Coulomb), got "
+                                 f"fs_{suffix}={self.fs[side]:g}, fc_{suffix}={self.fc[side]:g}")
 
     @classmethod
     def table2(cls) -> "StribeckFriction":
         """System 2 of the paper: Table 2."""
-        return cls(b=(0.0828, 0.0790), fs=(0.5735, 0.5123), fc=(0.3990, 0.3887), vs=(0.0688, 0.0817))
+        return cls(b=(0.0828, 0.0790), fs=(0.5735, 0.5123), fc=(0.3990, 0.3887),
+                   vs=(0.0688, 0.0817))
 
     def as_parameters(self) -> dict[str, float]:
         """Flat parameter names and values, as ``friction_from_parameters`` accepts them."""

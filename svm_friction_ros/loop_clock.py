@@ -22,7 +22,8 @@ MAX_PACED_LAG_NS = 100_000_000
 class PacedClock:
     """Earliest wall-clock time (ns, monotonic) at which each sample may be published."""
 
-    def __init__(self, period_ns: int, real_time_factor: float, max_lag_ns: int = MAX_PACED_LAG_NS):
+    def __init__(self, period_ns: int, real_time_factor: float,
+                 max_lag_ns: int = MAX_PACED_LAG_NS):
         self.period_ns = period_ns
         self.real_time_factor = real_time_factor
         self.max_lag_ns = max_lag_ns
@@ -67,7 +68,8 @@ class DeadlineClock:
 
     def __init__(self, period_ns: int, overrun: str = "skip"):
         if overrun not in self.POLICIES:
-            raise ValueError(f"overrun policy must be one of {', '.join(self.POLICIES)}; got {overrun!r}")
+            raise ValueError(f"overrun policy must be one of {', '.join(self.POLICIES)}; got "
+                             f"{overrun!r}")
         self.period_ns = period_ns
         self.overrun = overrun
         self.next_ns = 0

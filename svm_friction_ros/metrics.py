@@ -30,7 +30,8 @@ COLUMN_TITLES = ("run", "RMS e [rad]", "max |e| [rad]", "RMS ė [rad/s]", "max |
                  "peak |u| [N·m]")
 
 
-def compute_metrics(trajectory, run: str, window: tuple[float, float] = DEFAULT_WINDOW) -> RunMetrics:
+def compute_metrics(trajectory, run: str,
+                    window: tuple[float, float] = DEFAULT_WINDOW) -> RunMetrics:
     """RMS and max of |e| and |ė|, and peak |u|, over samples with window[0] ≤ t ≤ window[1]."""
     t = trajectory.t
     inside = (t >= window[0]) & (t <= window[1])
@@ -51,7 +52,8 @@ def _formatted(row: RunMetrics) -> list[str]:
     return [row.run] + [f"{value:.4g}" for value in astuple(row)[1:]]
 
 
-def metrics_markdown(rows: Sequence[RunMetrics], window: tuple[float, float] = DEFAULT_WINDOW) -> str:
+def metrics_markdown(rows: Sequence[RunMetrics],
+                     window: tuple[float, float] = DEFAULT_WINDOW) -> str:
     """A GitHub markdown table, one line per run, the window in the caption line."""
     lines = [f"Window t ∈ [{window[0]:g}, {window[1]:g}] s.", "",
              "| " + " | ".join(title.replace("|", "\\|") for title in COLUMN_TITLES) + " |",

@@ -35,8 +35,10 @@ def parse_arguments(argv=None) -> argparse.Namespace:
                         help="paced: sample time per wall time, at most (0: as fast as possible)")
     parser.add_argument("--out", type=Path, default=Path("out/pipeline"))
     parser.add_argument("--domain-id", type=int, default=0, help="ROS_DOMAIN_ID (0-101)")
-    parser.add_argument("--bins", type=int, default=0, help="trainer: velocity bins (0 = all pairs)")
-    parser.add_argument("--overwrite", action="store_true", help="replace the bags and model of an earlier run")
+    parser.add_argument("--bins", type=int, default=0,
+                        help="trainer: velocity bins (0 = all pairs)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the bags and model of an earlier run")
     args = parser.parse_args(argv)
     if args.duration <= 0:
         parser.error("--duration must be > 0")
@@ -50,7 +52,8 @@ def record_run(name: str, system: int, model: Path | None, args) -> dict:
             raise SystemExit(f"{run_dir / 'bag'}: exists; pass --overwrite to replace it")
         shutil.rmtree(run_dir / "bag")
     launch_args = ["--system", str(system), "--duration", repr(args.duration), "--record",
-                   "--clock-mode", args.clock_mode, "--real-time-factor", repr(args.real_time_factor),
+                   "--clock-mode", args.clock_mode, "--real-time-factor",
+                   repr(args.real_time_factor),
                    "--out", str(run_dir),
                    "--domain-id", str(args.domain_id)]
     if model is not None:
@@ -93,7 +96,8 @@ def main(argv=None) -> int:
         ratio = rms[f"{system}_pd_svm"] / rms[f"{system}_pd"]
         print(f"{system}: RMS e (PD + SVM) / RMS e (PD) = {ratio:.4f}")
     if args.clock_mode == "realtime":
-        fresh = [s["plant_node"].get("fresh_command_fraction", math.nan) for s in summaries.values()]
+        fresh = [s["plant_node"].get("fresh_command_fraction", math.nan)
+                 for s in summaries.values()]
         print(f"fresh-command fraction per run: {', '.join(f'{f:.4f}' for f in fresh)}")
     else:
         factor = [s["plant_node"].get("real_time_factor", math.nan) for s in summaries.values()]

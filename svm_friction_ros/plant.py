@@ -85,7 +85,8 @@ class HardwareOptions:
             if not (_is_real(value) and math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and ≥ 0, got {value!r}")
         if not isinstance(self.velocity_from_encoder, bool):
-            raise ValueError(f"velocity_from_encoder must be a bool, got {self.velocity_from_encoder!r}")
+            raise ValueError("velocity_from_encoder must be a bool, got "
+                             f"{self.velocity_from_encoder!r}")
         if not (_is_real(self.seed) and isinstance(self.seed, int) and self.seed >= 0):
             raise ValueError(f"seed must be an integer ≥ 0, got {self.seed!r}")
 
@@ -115,9 +116,12 @@ def _dormand_prince_step(friction_rates, torque, inverse_mass, x, v, z, a1, r1, 
     f, r6 = friction_rates(v6, z + h * (9017 / 3168 * r1 - 355 / 33 * r2 + 46732 / 5247 * r3
                                         + 49 / 176 * r4 - 5103 / 18656 * r5))
     a6 = (torque - f) * inverse_mass
-    v7 = v + h * (35 / 384 * a1 + 500 / 1113 * a3 + 125 / 192 * a4 - 2187 / 6784 * a5 + 11 / 84 * a6)
-    z7 = z + h * (35 / 384 * r1 + 500 / 1113 * r3 + 125 / 192 * r4 - 2187 / 6784 * r5 + 11 / 84 * r6)
-    x7 = x + h * (35 / 384 * v + 500 / 1113 * v3 + 125 / 192 * v4 - 2187 / 6784 * v5 + 11 / 84 * v6)
+    v7 = v + h * (35 / 384 * a1 + 500 / 1113 * a3 + 125 / 192 * a4 - 2187 / 6784 * a5 + 11 / 84
+                  * a6)
+    z7 = z + h * (35 / 384 * r1 + 500 / 1113 * r3 + 125 / 192 * r4 - 2187 / 6784 * r5 + 11 / 84
+                  * r6)
+    x7 = x + h * (35 / 384 * v + 500 / 1113 * v3 + 125 / 192 * v4 - 2187 / 6784 * v5 + 11 / 84
+                  * v6)
     f, r7 = friction_rates(v7, z7)
     a7 = (torque - f) * inverse_mass
     ex = h * (71 / 57600 * v - 71 / 16695 * v3 + 71 / 1920 * v4 - 17253 / 339200 * v5
@@ -180,8 +184,8 @@ class _AdaptiveIntegrator:
                 return None, x, v, z
             elapsed += step
             h = step * growth
-        raise PlantTripped(f"the integrator did not reach the sample end in {MAX_STEPS_PER_SAMPLE} "
-                           "steps: the dynamics are too stiff")
+        raise PlantTripped("the integrator did not reach the sample end in "
+                           f"{MAX_STEPS_PER_SAMPLE} steps: the dynamics are too stiff")
 
     def _locate_zero_velocity(self, friction_rates, torque, x, v, z, a1, r1, step, v_end):
         """
@@ -192,7 +196,8 @@ class _AdaptiveIntegrator:
             return _dormand_prince_step(friction_rates, torque, self.inverse_mass,
                                         x, v, z, a1, r1, fraction * step)
 
-        fraction = 1.0 if v_end == 0.0 else brentq(lambda f: state_after(f)[1], 0.0, 1.0, xtol=1e-13)
+        fraction = 1.0 if v_end == 0.0 else brentq(lambda f: state_after(f)[1], 0.0, 1.0,
+                                                   xtol=1e-13)
         x_at, _, z_at = state_after(fraction)[:3]
         return fraction, x_at, z_at
 
@@ -237,7 +242,8 @@ class _StribeckDynamics:
                 direction = 1.0 if torque > self.upper else -1.0  # breakaway along u
             else:
                 direction = 1.0 if v > 0.0 else -1.0
-            crossing, x, v, _ = self.integrator.advance(self.branch_rates[direction], torque, x, v, 0.0,
+            crossing, x, v, _ = self.integrator.advance(self.branch_rates[direction], torque, x, v,
+                                                        0.0,
                                                         remaining, direction)
             if crossing is None:
                 self.force = self.slip_force(v, direction)
@@ -260,7 +266,8 @@ class ServoPlant:
     def __init__(self, mass: float, friction, sample_period: float = 1e-3,
                  hardware: HardwareOptions = HardwareOptions(), position: float = 0.0,
                  velocity: float = 0.0, tolerance: float = DEFAULT_TOLERANCE):
-        for name, value in (("mass", mass), ("sample_period", sample_period), ("tolerance", tolerance)):
+        for name, value in (("mass", mass), ("sample_period", sample_period),
+                            ("tolerance", tolerance)):
             if not (_is_real(value) and math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
         for name, value in (("position", position), ("velocity", velocity)):
@@ -273,7 +280,8 @@ class ServoPlant:
         elif isinstance(friction, StribeckFriction):
             dynamics = _StribeckDynamics
         else:
-            raise ValueError(f"friction must be a LuGreFriction or StribeckFriction, got {friction!r}")
+            raise ValueError("friction must be a LuGreFriction or StribeckFriction, got "
+                             f"{friction!r}")
         self.mass = float(mass)
         self.friction = friction
         self.sample_period = float(sample_period)

@@ -76,7 +76,8 @@ def plot_friction(trajectory, title: str, path) -> Path:
     return _save(figure, path)
 
 
-def plot_error_comparison(runs: Sequence[tuple[str, object]], quantity: str, title: str, path) -> Path:
+def plot_error_comparison(runs: Sequence[tuple[str, object]], quantity: str, title: str,
+                          path) -> Path:
     """The tracking error of several runs on one axis, e.g. PD against PD + SVM."""
     error, error_label = _QUANTITIES[quantity][2], _QUANTITIES[quantity][4]
     figure, (axis,) = _new_figure(1)

@@ -97,7 +97,8 @@ PAPER_FIGURES = [(1, "system1_pd", "position"), (2, "system1_pd", "velocity"),
 _SYSTEM_LABELS = {"system1": "system 1 (LuGre)", "system2": "system 2 (Stribeck)"}
 _LAWS = {"system1_pd": "PD only", "system1_pd_svm": "PD + SVM",
          "system2_pd": "PD only", "system2_pd_svm": "PD + SVM with the system 1 model"}
-_WHAT = {"position": "position tracking", "velocity": "velocity tracking", "torque": "input torque",
+_WHAT = {"position": "position tracking", "velocity": "velocity tracking",
+         "torque": "input torque",
          "friction": "true and SVM-estimated friction"}
 
 
@@ -110,7 +111,8 @@ def write_figures(runs: dict[str, Trajectory], out: Path) -> list[Path]:
         if kind in ("position", "velocity"):
             written.append(plot_tracking(runs[run], kind, title, path))
         else:
-            written.append((plot_torque if kind == "torque" else plot_friction)(runs[run], title, path))
+            written.append((plot_torque if kind == "torque"
+                            else plot_friction)(runs[run], title, path))
     for system, label in _SYSTEM_LABELS.items():
         written.append(plot_error_comparison(
             [("PD", runs[f"{system}_pd"]), ("PD + SVM", runs[f"{system}_pd_svm"])], "position",
@@ -143,7 +145,8 @@ def main(argv=None) -> int:
     started = time.perf_counter()
     result = reproduce(args.duration, args.decimate, window)
     paths = write_outputs(result, args.out, window)
-    report = stability_report(SYSTEMS["system1"][1], PAPER_EPSILON, SineReference().max_acceleration,
+    report = stability_report(SYSTEMS["system1"][1], PAPER_EPSILON,
+                              SineReference().max_acceleration,
                               PAPER_KP, PAPER_KD)
     print(metrics_markdown(result.metrics, window))
     print(f"SVR: {result.training_pairs} pairs, {result.model.support_vectors_.shape[0]} support "

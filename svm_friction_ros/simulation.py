@@ -33,7 +33,8 @@ class Trajectory:
     reference_position: np.ndarray      # x_d, ẋ_d, ẍ_d at t_k
     reference_velocity: np.ndarray
     reference_acceleration: np.ndarray
-    position_error: np.ndarray          # e = x_meas − x_d, ė = ẋ_meas − ẋ_d as the controller saw them
+    # e = x_meas − x_d, ė = ẋ_meas − ẋ_d as the controller saw them
+    position_error: np.ndarray
     velocity_error: np.ndarray
     friction: np.ndarray                # true friction at t_k
     friction_estimate: np.ndarray       # f̂ of (16)
@@ -66,7 +67,8 @@ class Trajectory:
             with data:
                 version = int(data["format_version"])
                 if version != TRAJECTORY_FORMAT_VERSION:
-                    raise ValueError(f"format version {version}, expected {TRAJECTORY_FORMAT_VERSION}")
+                    raise ValueError(f"format version {version}, expected "
+                                     f"{TRAJECTORY_FORMAT_VERSION}")
                 arrays = {name: np.asarray(data[name], dtype=float) for name in cls.array_names()}
                 metadata = json.loads(str(data["metadata"]))
         except (OSError, KeyError, ValueError) as error:

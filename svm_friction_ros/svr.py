@@ -433,7 +433,8 @@ class SplineSVR:
             values = r["b"] + w1 * knots + r["g"]
             slopes = w1 + r["dg"]
             objective = r["objective"]
-            dual_obj = float(0.5 * beta_knot @ h_knot - beta @ y + eps * np.sum(alpha + alpha_star))
+            dual_obj = float(0.5 * beta_knot @ h_knot - beta @ y + eps
+                             * np.sum(alpha + alpha_star))
         else:
             w1 = float(np.sum(beta * s))
             values = intercept + h_knot                 # (14) at the knots
@@ -705,7 +706,8 @@ class SplineSVR:
         model.support_vectors_, model.dual_coef_ = sv, dc
         model.support_ = None        # training-set indices are not part of the file
         info = {}
-        for key, kind in (("n_samples", int), ("n_knots", int), ("n_support", int), ("n_on_tube", int),
+        for key, kind in (("n_samples", int), ("n_knots", int), ("n_support", int),
+                          ("n_on_tube", int),
                           ("n_iter", int), ("objective", float), ("dual_objective", float),
                           ("max_abs_residual", float), ("fit_time_s", float),
                           ("solver", str), ("status", str)):

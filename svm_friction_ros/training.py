@@ -77,6 +77,7 @@ def train(pairs: Pairs, C: float = 1e5, epsilon: float = 1e-4, bins: int = 0,
     report = TrainingReport(
         source=used.source, pairs_extracted=len(pairs), samples_used=len(used),
         support_vectors=model.n_on_tube_, C=C, epsilon=epsilon,
-        error_on_training_set=FitError.of(model, used), error_on_all_pairs=FitError.of(model, pairs),
+        error_on_training_set=FitError.of(model, used),
+        error_on_all_pairs=FitError.of(model, pairs),
         solve_time_s=solve_time)
     return model, report

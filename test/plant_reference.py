@@ -141,7 +141,8 @@ def stribeck_hold_torque(state, torque, samples, period):
         reaches_rest.terminal = True
         reaches_rest.direction = -direction
         solution = solve_ivp(stribeck_slip_rhs, (t, times[-1]), [x, v], method="DOP853", rtol=RTOL,
-                             atol=ATOL, args=(torque, direction), events=reaches_rest, dense_output=True)
+                             atol=ATOL, args=(torque, direction), events=reaches_rest,
+                             dense_output=True)
         covered = pending & (times <= solution.t[-1])
         positions[covered], velocities[covered] = solution.sol(times[covered])
         if solution.status != 1:

@@ -35,7 +35,8 @@ def topic_rows(run: Trajectory, k: int) -> dict:
         "/controller/reference": (run.reference_position[k], run.reference_velocity[k],
                                   run.reference_acceleration[k]),
         "/controller/error": (run.position_error[k], run.velocity_error[k], None),
-        "/controller/friction_estimate": (None, run.compensation_velocity[k], run.friction_estimate[k]),
+        "/controller/friction_estimate": (None, run.compensation_velocity[k],
+                                          run.friction_estimate[k]),
     }
 
 
@@ -62,6 +63,7 @@ def write_run_bag(bag: Path, run: Trajectory, topics=None, arrival_jitter_ns: in
                     if value is not None:
                         setattr(msg, field, [float(value)])
                 msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-                log_time = stamp_ns + (int(rng.integers(0, arrival_jitter_ns)) if arrival_jitter_ns else 0)
+                log_time = stamp_ns + (int(rng.integers(0, arrival_jitter_ns))
+                                       if arrival_jitter_ns else 0)
                 writer.write(channel, log_time, serialize_message(msg))
     return bag

@@ -173,11 +173,13 @@ def test_a_burst_of_bad_states_is_counted_but_logged_throttled(controller):
         controller.send("new", [math.nan] if k % 2 else [], [0.0], pace=0.001)
     controller.send("new", [0.1], [0.0])
     stamp = controller.contract.last_answered
-    controller.probe.spin_until(lambda: any(stamp_ns(c) == stamp for c in controller.commands), 10.0,
+    controller.probe.spin_until(lambda: any(stamp_ns(c) == stamp for c in controller.commands),
+                                10.0,
                                 "the good state after the burst answered")
     elapsed = time.monotonic() - started
     controller.probe.spin_until(lambda: controller.counts_reported()["commands_published"]
-                                == len(controller.contract.commands), 10.0, "diagnostics after the burst")
+                                == len(controller.contract.commands), 10.0,
+                                "diagnostics after the burst")
     after = controller.counts_reported()
     counted = sum(after[k] - before[k] for k in ("wrong_length", "non_finite"))
     print(f"burst: 400 bad states sent, {counted} counted")
@@ -204,7 +206,8 @@ def test_bad_commands_are_applied_as_zero_torque_counted_and_logged_throttled(tm
         plant = graph.start("plant_node", SYSTEM1, params={"clock_mode": "realtime",
                                                             "watchdog_timeout": 5.0})
         publisher = probe.node.create_publisher(JointState, "/servo/command", RELIABLE)
-        probe.spin_until(lambda: publisher.get_subscription_count() > 0 and states, STARTUP, "plant up")
+        probe.spin_until(lambda: publisher.get_subscription_count() > 0 and states, STARTUP,
+                         "plant up")
 
         def answer(effort, samples, every=1):
             """
@@ -255,7 +258,8 @@ def test_bad_commands_are_applied_as_zero_torque_counted_and_logged_throttled(tm
         # held), then good again — exactly three stretches
         efforts = [s.effort[0] for s in sorted(states, key=stamp_ns)]
         first_good = efforts.index(GOOD_TORQUE)
-        runs = [(value, len(list(group))) for value, group in itertools.groupby(efforts[first_good:])]
+        runs = [(value, len(list(group)))
+                for value, group in itertools.groupby(efforts[first_good:])]
         print(f"plant: torque stretches {runs[:6]} over {len(states)} states received in "
               f"{elapsed:.2f} s of commands")
         assert [value for value, _ in runs] == [GOOD_TORQUE, 0.0, GOOD_TORQUE], runs[:10]
@@ -286,5 +290,6 @@ def test_bad_commands_are_applied_as_zero_torque_counted_and_logged_throttled(tm
 
 def test_warnings_name_what_was_wrong(controller):
     lines = [line for line in controller.node.output().splitlines() if " ignored (" in line]
-    assert lines and all(re.search(r"ignored \((wrong_length|non_finite|out_of_order|stamp_jump|non_finite_torque)\)",
+    assert lines and all(re.search(r"ignored "
+                                   r"\((wrong_length|non_finite|out_of_order|stamp_jump|non_finite_torque)\)",
                                    line) for line in lines)

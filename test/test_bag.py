@@ -26,7 +26,8 @@ RELIABLE = qos_profile_record("keep_last", 10, "reliable", "volatile")
 
 
 def joint_state(k: int) -> JointState:
-    message = JointState(name=["joint"], position=[float(k)], velocity=[0.5 * k], effort=[-float(k)])
+    message = JointState(name=["joint"], position=[float(k)], velocity=[0.5 * k],
+                         effort=[-float(k)])
     message.header.stamp.sec, message.header.stamp.nanosec = k // 1000, (k % 1000) * 1_000_000
     return message
 
@@ -54,7 +55,8 @@ def test_definition_is_the_msg_text_then_each_dependency_once_as_rosbag2_writes_
     text = definitions.full_text(TYPE)
     assert text.startswith(definitions.msg_text(TYPE))
     parts = text.split("\n" + SEPARATOR)
-    assert [p.splitlines()[0] for p in parts[1:]] == ["MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
+    assert [p.splitlines()[0] for p in parts[1:]] == ["MSG: std_msgs/Header",
+                                                      "MSG: builtin_interfaces/Time"]
     assert parts[1] == "MSG: std_msgs/Header\n" + definitions.msg_text("std_msgs/Header")
     diagnostics = definitions.full_text("diagnostic_msgs/msg/DiagnosticArray")
     assert [line for line in diagnostics.splitlines() if line.startswith("MSG:")] == [
@@ -66,10 +68,12 @@ def test_mcap_and_ros2_decoder_read_every_message_with_crc_checks(bag):
     with open(bag / "run_0.mcap", "rb") as stream:
         reader = make_reader(stream, validate_crcs=True, decoder_factories=[DecoderFactory()])
         header, summary = reader.get_header(), reader.get_summary()
-        decoded = [(c.topic, m, d) for _, c, m, d in reader.iter_decoded_messages(topics=["/servo/state"])]
+        decoded = [(c.topic, m, d)
+                   for _, c, m, d in reader.iter_decoded_messages(topics=["/servo/state"])]
     assert header.profile == "ros2"
     assert summary.statistics.message_count == 3300
-    assert summary.statistics.chunk_count > 10 and all(c.compression == "zstd" for c in summary.chunk_indexes)
+    assert summary.statistics.chunk_count > 10 and all(c.compression == "zstd"
+                                                       for c in summary.chunk_indexes)
     assert all(c.message_index_offsets for c in summary.chunk_indexes)
     assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
     assert len(decoded) == 3000
@@ -77,7 +81,8 @@ def test_mcap_and_ros2_decoder_read_every_message_with_crc_checks(bag):
         assert message.log_time == START_NS + k * 1_000_000 and message.sequence == k
         assert message.publish_time == message.log_time - 500
         assert list(state.position) == [float(k)] and list(state.effort) == [-float(k)]
-        assert (state.header.stamp.sec, state.header.stamp.nanosec) == (k // 1000, (k % 1000) * 1_000_000)
+        assert (state.header.stamp.sec, state.header.stamp.nanosec) == (k // 1000,
+                                                                        (k % 1000) * 1_000_000)
     channel = next(c for c in summary.channels.values() if c.topic == "/servo/state")
     assert channel.message_encoding == "cdr" and channel.metadata["topic_type_hash"].startswith("RIHS01_")
     assert load_qos_profiles(channel.metadata["offered_qos_profiles"]) == [RELIABLE]
@@ -85,10 +90,12 @@ def test_mcap_and_ros2_decoder_read_every_message_with_crc_checks(bag):
 
 def test_metadata_yaml_is_rosbag2_jazzy_version_9(bag):
     info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    assert list(info) == ["version", "storage_identifier", "duration", "starting_time", "message_count",
+    assert list(info) == ["version", "storage_identifier", "duration", "starting_time",
+                          "message_count",
                           "topics_with_message_count", "compression_format", "compression_mode",
                           "relative_file_paths", "files", "custom_data", "ros_distro"]
-    assert (info["version"], info["storage_identifier"], info["ros_distro"]) == (9, "mcap", "jazzy")
+    assert (info["version"], info["storage_identifier"],
+            info["ros_distro"]) == (9, "mcap", "jazzy")
     assert info["starting_time"] == {"nanoseconds_since_epoch": START_NS}
     assert info["duration"] == {"nanoseconds": 2999 * 1_000_000}
     assert info["message_count"] == 3300 and info["relative_file_paths"] == ["run_0.mcap"]
@@ -124,7 +131,8 @@ def test_other_compressions(tmp_path, compression):
     bag = write_bag(tmp_path / compression, count=500, compression=compression)
     with open(bag / f"{compression}_0.mcap", "rb") as stream:
         summary = make_reader(stream).get_summary()
-    assert {c.compression for c in summary.chunk_indexes} == {"" if compression == "none" else "lz4"}
+    assert {c.compression
+            for c in summary.chunk_indexes} == {"" if compression == "none" else "lz4"}
     with BagReader(bag) as reader:
         assert reader.verify() == 550
 
@@ -171,11 +179,13 @@ BAD_BAGS = {
     "not an MCAP": (lambda bag: (bag / "run_0.mcap").write_text("hello " * 100), "not an MCAP"),
     "truncated": (lambda bag: truncate(bag, 0.6), "truncated"),
     "no metadata.yaml": (lambda bag: (bag / "metadata.yaml").unlink(), "bag_repair"),
-    "garbage metadata.yaml": (lambda bag: (bag / "metadata.yaml").write_text("[1, 2"), "metadata.yaml"),
+    "garbage metadata.yaml": (lambda bag: (bag / "metadata.yaml").write_text("[1, 2"),
+                              "metadata.yaml"),
     "metadata.yaml of another storage": (
         lambda bag: (bag / "metadata.yaml").write_text(
             (bag / "metadata.yaml").read_text().replace("storage_identifier: mcap",
-                                                        "storage_identifier: sqlite3")), "sqlite3"),
+                                                        "storage_identifier: sqlite3")),
+        "sqlite3"),
     "bag file outside the folder": (
         lambda bag: (bag / "metadata.yaml").write_text(
             (bag / "metadata.yaml").read_text().replace("- run_0.mcap", "- ../../etc/passwd", 1)),
@@ -248,7 +258,8 @@ def test_repair_of_a_complete_bag_only_rebuilds_metadata(bag):
 
 def test_repair_command_reports_in_one_line_without_traceback(tmp_path, bag):
     truncate(bag, 0.5)
-    ok = subprocess.run([str(BIN / "bag_repair"), str(bag), "--discard-damaged"], capture_output=True,
+    ok = subprocess.run([str(BIN / "bag_repair"), str(bag), "--discard-damaged"],
+                        capture_output=True,
                         text=True, timeout=60)
     assert ok.returncode == 0 and "repaired, kept" in ok.stdout
     assert not (bag / "run_0.mcap.damaged").exists()

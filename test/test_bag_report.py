@@ -62,7 +62,8 @@ def test_report_of_two_bags_has_figures_and_the_runs_metrics(run, tmp_path):
         assert paths[name].stat().st_size > 10_000
     rows = {row.run: row for row in read_metrics_csv(paths["metrics_csv"])}
     expected = compute_metrics(run, "first", window)
-    assert rows["first"].rms_position_error == pytest.approx(expected.rms_position_error, rel=1e-12)
+    assert rows["first"].rms_position_error == pytest.approx(expected.rms_position_error,
+                                                             rel=1e-12)
     assert rows["second"].peak_torque == pytest.approx(compute_metrics(other, "x", window).peak_torque)
 
 
@@ -76,6 +77,7 @@ def test_the_table_window_is_clipped_to_the_shortest_run(run, tmp_path):
 def test_a_bag_without_the_controller_topics_is_refused_naming_the_topic(run, tmp_path):
     bag = write_run_bag(tmp_path / "plant_only", run, topics=("/servo/state", "/servo/friction"))
     done = subprocess.run([str(Path(sys.executable).parent / "bag_report"), str(bag),
-                           "--out", str(tmp_path / "r")], capture_output=True, text=True, timeout=60)
+                           "--out", str(tmp_path / "r")], capture_output=True, text=True,
+                          timeout=60)
     assert done.returncode == 1
     assert "/servo/command" in done.stderr and "Traceback" not in done.stderr

@@ -23,7 +23,8 @@ def install_prefix(colcon_install):
 def test_install_tree_has_the_nodes_and_the_ament_index_entry(install_prefix):
     for node in NODES:
         assert os.access(install_prefix / "lib" / PACKAGE / node, os.X_OK), node
-    assert (install_prefix / "share" / "ament_index" / "resource_index" / "packages" / PACKAGE).is_file()
+    assert (install_prefix / "share" / "ament_index" / "resource_index" / "packages"
+            / PACKAGE).is_file()
     assert (install_prefix / "share" / PACKAGE / "package.xml").is_file()
     assert (install_prefix / "share" / PACKAGE / "config" / "system1_lugre.yaml").is_file()
     assert (install_prefix / "share" / PACKAGE / "config" / "fastdds_discovery.xml").is_file()
@@ -41,11 +42,13 @@ def test_ros2_run_resolution_starts_a_working_node(install_prefix, ros_graph, ro
         env=ros_graph.env, cwd=install_prefix, capture_output=True, text=True, timeout=60,
         check=True).stdout.split()
     assert where[0] == str(install_prefix)
-    assert where[1].startswith(str(site_packages))          # the installed code, not the source tree
+    # the installed code, not the source tree
+    assert where[1].startswith(str(site_packages))
     executable = os.path.join(where[0], "lib", PACKAGE, "plant_node")
 
     states = ros_probe.collect(JointState, "/servo/state")
-    ros_graph.start(executable, install_prefix / "share" / PACKAGE / "config" / "system2_stribeck.yaml",
+    ros_graph.start(executable, install_prefix / "share" / PACKAGE / "config"
+                    / "system2_stribeck.yaml",
                     params={"clock_mode": "realtime"})   # publishes without a controller
     ros_probe.spin_until(lambda: len(states) > 20, 30.0, "states from the installed plant_node")
     assert ros_probe.get_parameters("plant_node", ["system"]) == {"system": "stribeck"}

@@ -85,12 +85,14 @@ def test_pd_law_by_hand():
 
 @pytest.mark.parametrize("source, expected_input", [("measured", 0.4), ("desired", math.cos(0.5))])
 def test_pd_svm_law_by_hand(source, expected_input):
-    controller = PDSVMController(5.0, 1.0, SineReference(), LinearEstimator(), compensation_input=source)
+    controller = PDSVMController(5.0, 1.0, SineReference(), LinearEstimator(),
+                                 compensation_input=source)
     out = controller.command(0.5, 0.2, 0.4)
     f_hat = 0.3 + 2.0 * expected_input
     assert out.compensation_velocity == pytest.approx(expected_input)
     assert out.friction_estimate == pytest.approx(f_hat)
-    assert out.torque == pytest.approx(-5.0 * (0.2 - math.sin(0.5)) - (0.4 - math.cos(0.5)) + f_hat)
+    assert out.torque == pytest.approx(-5.0 * (0.2 - math.sin(0.5)) - (0.4 - math.cos(0.5))
+                                       + f_hat)
 
 
 def test_torque_limit_saturates_both_ways():

@@ -103,7 +103,8 @@ def test_stribeck_slip_branches_continue_smoothly_through_zero():
         at_zero = friction.slip_force(0.0, direction)
         slope_below, slope_above = ((friction.slip_force(dv, direction) - at_zero) / dv
                                     for dv in (-1e-7, 1e-7))
-        assert slope_below == pytest.approx(slope_above, rel=1e-4)  # no kink where the root finder works
+        # no kink where the root finder works
+        assert slope_below == pytest.approx(slope_above, rel=1e-4)
     assert math.isfinite(friction.slip_force(-100.0, 1.0))  # overshooting trial stages stay finite
 
 
@@ -123,7 +124,8 @@ def test_overrides_replace_only_the_named_parameters():
     lugre = friction_from_parameters("lugre", {"sigma0": 300, "alpha2_neg": 0.02})
     assert (lugre.sigma0, lugre.alpha2, lugre.alpha0) == (300.0, (0.001, 0.02), (0.28, 0.29))
     stribeck = friction_from_parameters("stribeck", {"fs_pos": 0.6, "vs_neg": 0.1})
-    assert (stribeck.fs, stribeck.vs, stribeck.b) == ((0.6, 0.5123), (0.0688, 0.1), (0.0828, 0.0790))
+    assert (stribeck.fs, stribeck.vs, stribeck.b) == ((0.6, 0.5123), (0.0688, 0.1),
+                                                      (0.0828, 0.0790))
 
 
 @pytest.mark.parametrize("system, overrides, message", [

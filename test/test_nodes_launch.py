@@ -49,7 +49,8 @@ def test_nodes_get_the_package_fastdds_profile_and_fast_dds_reads_it(tmp_path, m
     profile; a participant started with it parses it cleanly, and the same variable pointing at a
     broken profile makes Fast DDS complain — so it is the file Fast DDS loads.
     """
-    from svm_friction_ros.launch import (DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE, package_config,
+    from svm_friction_ros.launch import (DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,
+                                         package_config,
                                          ros_environment)
     monkeypatch.delenv(FASTDDS_PROFILE_VARIABLE, raising=False)
     env = ros_environment(free_domain_id(), "localhost")
@@ -58,9 +59,13 @@ def test_nodes_get_the_package_fastdds_profile_and_fast_dds_reads_it(tmp_path, m
     assert ros_environment(7, "localhost")[FASTDDS_PROFILE_VARIABLE] == "/users/own/profile.xml"
 
     broken = tmp_path / "broken.xml"
-    broken.write_text(package_config(DISCOVERY_PROFILE).read_text().replace("<count>20", "<count>many"))
+    broken.write_text(package_config(DISCOVERY_PROFILE).read_text().replace("<count>20",
+                                                                            "<count>many"))
     for profile, complaint in ((package_config(DISCOVERY_PROFILE), False), (broken, True)):
-        started = subprocess.run([sys.executable, "-c", PARTICIPANT], capture_output=True, text=True,
-                                 timeout=60, env=dict(env, **{FASTDDS_PROFILE_VARIABLE: str(profile)}))
+        started = subprocess.run([sys.executable, "-c", PARTICIPANT], capture_output=True,
+                                 text=True,
+                                 timeout=60,
+                                 env=dict(env, **{FASTDDS_PROFILE_VARIABLE: str(profile)}))
         assert started.returncode == 0 and "up" in started.stdout, started.stderr
-        assert ("XMLPARSER" in started.stdout + started.stderr) == complaint, (profile, started.stderr)
+        assert ("XMLPARSER" in started.stdout + started.stderr) == complaint, (profile,
+                                                                               started.stderr)

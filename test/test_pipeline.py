@@ -28,7 +28,8 @@ def test_short_pipeline_records_trains_compensates_and_reports(tmp_path):
     typestore = get_typestore(Stores.ROS2_JAZZY)
     for run in RUNS:  # nothing lost: states 0..4000, and one answer to each
         with BagReader(tmp_path / run / "bag") as bag:
-            for topic in ("/servo/state", "/servo/friction", "/servo/command", "/controller/error"):
+            for topic in ("/servo/state", "/servo/friction", "/servo/command",
+                          "/controller/error"):
                 assert bag.topics[topic].message_count == 4001, (run, topic)
         # and an independent rosbag2 reader (rosbags) agrees, decoding the commands
         with Reader(tmp_path / run / "bag") as reader:
@@ -38,7 +39,8 @@ def test_short_pipeline_records_trains_compensates_and_reports(tmp_path):
             assert [s.sec * 1_000_000_000 + s.nanosec for s in stamps] == \
                 [k * 1_000_000 for k in range(4001)], run
     SplineSVR.load(tmp_path / "system1_model.json")
-    rms = {row.run: row.rms_position_error for row in read_metrics_csv(tmp_path / "report" / "metrics.csv")}
+    rms = {row.run: row.rms_position_error
+           for row in read_metrics_csv(tmp_path / "report" / "metrics.csv")}
     assert set(rms) == set(RUNS)
     assert rms["system1_pd_svm"] <= 0.1 * rms["system1_pd"]
     assert rms["system2_pd_svm"] <= 0.5 * rms["system2_pd"]

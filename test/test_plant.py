@@ -89,7 +89,8 @@ def test_stribeck_sticks_for_a_second_under_torque_within_the_stiction_bounds(to
     assert np.all(friction[1:] == torque)  # the reaction holds the mass
 
 
-@pytest.mark.parametrize("torque, direction", [(1.01 * FS_POS, 1), (-1.01 * FS_NEG, -1), (-0.55, -1)])
+@pytest.mark.parametrize("torque, direction",
+                         [(1.01 * FS_POS, 1), (-1.01 * FS_NEG, -1), (-0.55, -1)])
 def test_stribeck_breaks_away_in_the_direction_of_the_torque(torque, direction):
     position, velocity, _ = run_constant_torque(table2_plant(), torque, 200)
     assert np.all(direction * velocity[1:] > 0.0)
@@ -106,7 +107,8 @@ def test_stribeck_breakaway_with_a_stiff_viscous_term_settles_without_sign_error
     _, velocity, _ = run_constant_torque(plant, FS_POS + excess, 20)
     assert np.all(velocity[1:] > 0.0)
     settled = excess / (1e4 - (FS_POS - 0.3990) / 0.0688)
-    assert velocity[-1] == pytest.approx(settled, abs=1e-10)  # the integrator tolerance is absolute here
+    # the integrator tolerance is absolute here
+    assert velocity[-1] == pytest.approx(settled, abs=1e-10)
 
 
 @pytest.fixture(scope="module")
@@ -210,7 +212,8 @@ def test_encoder_quantises_position_and_differentiates_it_backward():
 def test_measurement_noise_is_seeded_reproducible_and_leaves_the_true_state_alone():
     def noisy_run(seed):
         plant = ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1(),
-                           hardware=HardwareOptions(position_noise=1e-4, velocity_noise=1e-2, seed=seed))
+                           hardware=HardwareOptions(position_noise=1e-4, velocity_noise=1e-2,
+                                                    seed=seed))
         rows = []
         for _ in range(2000):
             plant.step(0.3 * math.sin(plant.time))
@@ -235,7 +238,8 @@ def test_hardware_options_are_validated(options):
         HardwareOptions(**options)
 
 
-@pytest.mark.parametrize("arguments", [dict(mass=0.0), dict(mass=math.nan), dict(sample_period=-1e-3),
+@pytest.mark.parametrize("arguments", [dict(mass=0.0), dict(mass=math.nan),
+                                       dict(sample_period=-1e-3),
                                        dict(velocity=math.inf), dict(friction="lugre")])
 def test_plant_arguments_are_validated(arguments):
     kwargs = dict(mass=ref.TABLE1_MASS, friction=LuGreFriction.table1()) | arguments
@@ -249,8 +253,10 @@ def test_over_speed_trips_the_drive_at_the_first_sample_above_the_limit():
     velocity_limit is refused, and the plant keeps the last state within the limit.
     """
     limit = 2.0
-    plant = ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1(), hardware=HardwareOptions(velocity_limit=limit))
-    free = ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1(), hardware=HardwareOptions(velocity_limit=math.inf))
+    plant = ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1(),
+                       hardware=HardwareOptions(velocity_limit=limit))
+    free = ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1(),
+                      hardware=HardwareOptions(velocity_limit=math.inf))
     with pytest.raises(PlantTripped, match="over-speed"):
         for _ in range(10_000):
             plant.step(1.0)
@@ -272,7 +278,8 @@ def test_integrator_work_per_sample_is_bounded(monkeypatch):
         return original(*args)
     monkeypatch.setattr(plant_module, "_dormand_prince_step", counting)
     stiff = LuGreFriction.table1()
-    plant = ServoPlant(ref.TABLE1_MASS, stiff, tolerance=1e-300)   # no step is ever accurate enough
+    # no step is ever accurate enough
+    plant = ServoPlant(ref.TABLE1_MASS, stiff, tolerance=1e-300)
     with pytest.raises(PlantTripped, match=f"{MAX_STEPS_PER_SAMPLE} steps"):
         plant.step(0.1)
     assert len(calls) == MAX_STEPS_PER_SAMPLE

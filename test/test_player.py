@@ -87,7 +87,8 @@ def assert_fifo_or_told_why(node):
 
 
 def play(graph, bag, **params):
-    return graph.start("player_node", params={"bag": str(bag), "wait_for_subscribers": 1, **params})
+    return graph.start("player_node", params={"bag": str(bag), "wait_for_subscribers": 1,
+                                              **params})
 
 
 def test_recorded_stream_replays_with_its_content_and_timing(ros_graph, ros_probe, tmp_path):
@@ -118,8 +119,8 @@ def test_recorded_stream_replays_with_its_content_and_timing(ros_graph, ros_prob
     assert_values([("/servo/state", m) for _, m in received], "/servo/state", 1500)
     ratio, lateness = replay_timing([t for t, _ in received], log_times)
     p50, p90, p99 = np.percentile(lateness, [50, 90, 99])
-    print(f"replay vs recording: speed ratio {ratio:.5f}; lateness p50 {p50:.3f} ms, p90 {p90:.3f} ms, "
-          f"p99 {p99:.3f} ms, max {lateness.max():.3f} ms")
+    print(f"replay vs recording: speed ratio {ratio:.5f}; lateness p50 {p50:.3f} ms, p90 "
+          f"{p90:.3f} ms, p99 {p99:.3f} ms, max {lateness.max():.3f} ms")
     # the tail is the player waiting for a CPU of a shared, loaded machine; it then catches up
     assert abs(ratio - 1) < 0.01 and p50 < 1.0
 
@@ -127,7 +128,8 @@ def test_recorded_stream_replays_with_its_content_and_timing(ros_graph, ros_prob
 def test_rate_start_offset_and_topic_filter(ros_graph, ros_probe, tmp_path):
     bag = write_bag(tmp_path / "bag", period_ns=4_000_000)  # 4 s of bag, played in 0.9 s
     with BagReader(bag) as reader:
-        expected = [(m.log_time, state.position[0]) for m, state in reader.decoded(["/servo/state"])
+        expected = [(m.log_time, state.position[0])
+                    for m, state in reader.decoded(["/servo/state"])
                     if m.log_time >= START_NS + 500_000_000]
     states = collect_with_arrival(ros_probe, JointState, "/servo/state")
     friction = collect_with_arrival(ros_probe, JointState, "/servo/friction")
@@ -138,7 +140,8 @@ def test_rate_start_offset_and_topic_filter(ros_graph, ros_probe, tmp_path):
     assert [m.position[0] for _, m in states] == [position for _, position in expected]
     assert not friction
     ratio, lateness = replay_timing([t for t, _ in states], [t for t, _ in expected], rate=4.0)
-    print(f"rate 4: speed ratio {ratio:.5f}; lateness p50, p99 (ms): {np.percentile(lateness, [50, 99])}")
+    print(f"rate 4: speed ratio {ratio:.5f}; lateness p50, p99 (ms): "
+          f"{np.percentile(lateness, [50, 99])}")
     assert abs(ratio - 1) < 0.01 and np.median(lateness) < 1.0
 
 
@@ -197,7 +200,8 @@ def test_replayed_state_stream_gives_a_fresh_controller_the_recorded_commands(ro
     last_stamp = last_sample * 1_000_000  # k·T, system1's sample_period 1 ms
     ros_probe.spin_until(lambda: any(stamp_ns(c) == last_stamp for _, c in run_commands),
                          20.0, f"the controller's command for the last sample {last_sample}")
-    wait_recorded_settled(ros_probe, diagnostics, ["/servo/state", "/servo/command"], time.time_ns())
+    wait_recorded_settled(ros_probe, diagnostics, ["/servo/state", "/servo/command"],
+                          time.time_ns())
     assert recorder.stop(signal.SIGINT) == 0
     controller.stop(signal.SIGINT)
     with BagReader(bag) as reader:

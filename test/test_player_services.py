@@ -60,7 +60,8 @@ def test_a_pause_is_not_made_up_after_resume():
     wall.ns = 11_000_000_000                # 10 s paused
     assert clock.now() == 1_000_000_000 and clock.paused
     assert clock.resume() and not clock.resume()
-    assert clock.lateness_ns(1_100_000_000) == -100_000_000   # due in 0.1 s, not 9.9 s late: no burst
+    # due in 0.1 s, not 9.9 s late: no burst
+    assert clock.lateness_ns(1_100_000_000) == -100_000_000
     assert clock.toggle_paused() is True and clock.toggle_paused() is False
 
 
@@ -95,7 +96,8 @@ def test_steps_are_refused_with_a_reason_unless_paused_and_started():
 def waiter(clock, bag_time):
     """wait_until in a thread; the returned list gets its outcome."""
     outcome = []
-    thread = threading.Thread(target=lambda: outcome.append(clock.wait_until(bag_time)), daemon=True)
+    thread = threading.Thread(target=lambda: outcome.append(clock.wait_until(bag_time)),
+                              daemon=True)
     thread.start()
     return thread, outcome
 

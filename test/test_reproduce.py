@@ -30,8 +30,10 @@ def _rms(trajectory, signal):
 def test_pd_svm_beats_pd_as_the_paper_claims(reproduction):
     out, exit_code = reproduction
     runs = {name: Trajectory.load(out / f"{name}.npz") for name in RUNS}
-    ratio1 = _rms(runs["system1_pd_svm"], "position_error") / _rms(runs["system1_pd"], "position_error")
-    ratio2 = _rms(runs["system2_pd_svm"], "position_error") / _rms(runs["system2_pd"], "position_error")
+    ratio1 = _rms(runs["system1_pd_svm"], "position_error") / _rms(runs["system1_pd"],
+                                                                   "position_error")
+    ratio2 = _rms(runs["system2_pd_svm"], "position_error") / _rms(runs["system2_pd"],
+                                                                   "position_error")
     assert ratio1 <= 0.1, f"system 1: PD + SVM / PD RMS e = {ratio1:.3f}"
     assert ratio2 <= 0.5, f"system 2 (system 1 model): PD + SVM / PD RMS e = {ratio2:.3f}"
     assert exit_code == 0
@@ -46,8 +48,10 @@ def test_metrics_table_matches_the_trajectories(reproduction):
         trajectory = Trajectory.load(out / f"{name}.npz")
         inside = (trajectory.t >= WINDOW[0]) & (trajectory.t <= WINDOW[1])
         row = rows[name]
-        assert row.rms_position_error == pytest.approx(_rms(trajectory, "position_error"), rel=1e-12)
-        assert row.rms_velocity_error == pytest.approx(_rms(trajectory, "velocity_error"), rel=1e-12)
+        assert row.rms_position_error == pytest.approx(_rms(trajectory, "position_error"),
+                                                       rel=1e-12)
+        assert row.rms_velocity_error == pytest.approx(_rms(trajectory, "velocity_error"),
+                                                       rel=1e-12)
         assert row.max_position_error == np.abs(trajectory.position_error[inside]).max()
         assert row.max_velocity_error == np.abs(trajectory.velocity_error[inside]).max()
         assert row.peak_torque == np.abs(trajectory.torque[inside]).max()

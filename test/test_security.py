@@ -48,8 +48,10 @@ def run(command, cwd=None, env=None, timeout=120):
 
 def run_all(*commands, timeout=180):
     """Run commands (argv, cwd, env) side by side; their CompletedProcess results in order."""
-    started = [(subprocess.Popen([str(c) for c in argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                 text=True, cwd=cwd, env=env), argv) for argv, cwd, env in commands]
+    started = [(subprocess.Popen([str(c) for c in argv], stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE,
+                                 text=True, cwd=cwd, env=env), argv)
+               for argv, cwd, env in commands]
     results = []
     for process, argv in started:
         out, err = process.communicate(timeout=timeout)
@@ -66,7 +68,8 @@ def refused_cleanly(done, *words):
 
 def test_main_command_limits_discovery_to_this_host_and_uses_the_domain_id_asked_for(tmp_path):
     domain = free_domain_id()
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", ROS_DOMAIN_ID=str((domain + 50) % 100),
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
+               ROS_DOMAIN_ID=str((domain + 50) % 100),
                AMENT_PREFIX_PATH=sys.prefix, PYTHONUNBUFFERED="1")
     launch = subprocess.Popen([sys.executable, "-m", "svm_friction_ros.launch", "--duration", "4",
                                "--domain-id", str(domain), "--out", str(tmp_path / "out")],
@@ -99,8 +102,10 @@ def test_main_command_limits_discovery_to_this_host_and_uses_the_domain_id_asked
     assert launch.returncode == 0, output[-2000:]
 
     from svm_friction_ros.launch import parse_arguments, ros_environment
-    assert ros_environment(7, parse_arguments([]).discovery)["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-    assert ros_environment(7, "subnet")["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"   # only if asked
+    assert ros_environment(7,
+                           parse_arguments([]).discovery)["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    # only if asked
+    assert ros_environment(7, "subnet")["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
     bad = run([sys.executable, "-m", "svm_friction_ros.launch", "--domain-id", "232"], cwd=REPO)
     assert bad.returncode == 2 and "--domain-id" in bad.stderr
 
@@ -181,14 +186,16 @@ def assert_bag_refused_unrun(bag: Path, names: str, marker: Path, work: Path) ->
     with pytest.raises(BagError, match=names):
         BagReader(bag)
     for done in run_all(([BIN / "bag_report", bag, "--out", work / "report"], None, None),
-                        ([BIN / "trainer_node", bag, "--model-path", work / "m.json"], None, None)):
+                        ([BIN / "trainer_node", bag, "--model-path", work / "m.json"], None,
+                         None)):
         assert refused_cleanly(done, names), done.stdout + done.stderr
     assert not marker.exists()
 
 
 def test_python_tags_in_bag_metadata_are_refused_unrun(tmp_path):
     marker = tmp_path / "PWNED"
-    bag = write_run_bag(tmp_path / "bag", paper_pd_run(0.2), topics=("/servo/state", "/servo/friction"))
+    bag = write_run_bag(tmp_path / "bag", paper_pd_run(0.2),
+                        topics=("/servo/state", "/servo/friction"))
     metadata = bag / "metadata.yaml"
     document = yaml.safe_load(metadata.read_text())
     text = metadata.read_text().replace("compression_format: ''",
@@ -209,10 +216,12 @@ def test_python_tags_in_a_channels_qos_record_are_refused_unrun(tmp_path):
         w = Writer(stream)
         w.start(profile=Profile.ROS2, library="forged")
         schema = w.register_schema(name="sensor_msgs/msg/JointState", encoding="ros2msg", data=b"")
-        channel = w.register_channel(topic="/servo/state", message_encoding="cdr", schema_id=schema,
+        channel = w.register_channel(topic="/servo/state", message_encoding="cdr",
+                                     schema_id=schema,
                                      metadata={key.decode(): payload.decode()})
         w.add_message(channel_id=channel, log_time=1, publish_time=1,
-                      data=serialize_message(JointState(name=["servo"], velocity=[0.1], effort=[0.0])))
+                      data=serialize_message(JointState(name=["servo"], velocity=[0.1],
+                                                        effort=[0.0])))
         w.finish()
     assert_bag_refused_unrun(forged, "forged.mcap", marker, tmp_path)
 
@@ -221,7 +230,8 @@ def test_python_tags_in_a_channels_qos_record_are_refused_unrun(tmp_path):
 
 def tree(root: Path) -> dict:
     """Every file and link under root with its size and modification time."""
-    return {p: None if p.is_dir() and not p.is_symlink() else (p.lstat().st_size, p.lstat().st_mtime_ns)
+    return {p: None if p.is_dir() and not p.is_symlink()
+            else (p.lstat().st_size, p.lstat().st_mtime_ns)
             for p in root.rglob("*")}
 
 
@@ -234,11 +244,13 @@ def assert_only_inside(before: dict, after: dict, *allowed: Path):
 
 def tools_on(bag: Path, work: Path, env=None):
     """Run the four bag tools on `bag`, each writing only into `work`."""
-    ros_env = dict(os.environ, ROS_DOMAIN_ID=str(free_domain_id()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+    ros_env = dict(os.environ, ROS_DOMAIN_ID=str(free_domain_id()),
+                   ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                    AMENT_PREFIX_PATH=sys.prefix)
     names = ("bag_report", "trainer_node", "player_node", "bag_repair")
     results = run_all(([BIN / "bag_report", bag, "--out", work / "report"], work, None),
-                      ([BIN / "trainer_node", bag, "--model-path", work / "model.json"], work, None),
+                      ([BIN / "trainer_node", bag, "--model-path", work / "model.json"], work,
+                       None),
                       ([BIN / "player_node", "--ros-args", "-p", f"bag:={bag}"], work, ros_env))
     results.append(run([BIN / "bag_repair", bag], cwd=work))   # last: it may rewrite the bag
     return dict(zip(names, results))
@@ -276,7 +288,8 @@ def test_a_bag_pointing_outside_its_folder_is_refused_and_nothing_outside_is_tou
     repair = results["bag_repair"]
     assert "Traceback" not in repair.stdout + repair.stderr
     after = tree(tmp_path) | tree(outside_bag)
-    assert_only_inside(before, after, tmp_path / "work")     # repair may rebuild inside the bag only
+    # repair may rebuild inside the bag only
+    assert_only_inside(before, after, tmp_path / "work")
     assert victim.read_bytes() == (outside_bag / victim.name).read_bytes()
     assert tree(outside_bag) == {p: s for p, s in before.items() if outside_bag in p.parents}
     assert watched.exists()

@@ -141,4 +141,5 @@ def test_staircase_plateaus_identify_the_static_friction_map():
     for plateau in reference.plateaus:
         settled = (trajectory.t > plateau.end - 0.5) & (trajectory.t < plateau.end)
         torque = trajectory.torque[settled].mean()
-        assert torque == pytest.approx(friction.static_map(np.array([plateau.velocity]))[0], rel=1e-3)
+        assert torque == pytest.approx(friction.static_map(np.array([plateau.velocity]))[0],
+                                       rel=1e-3)

@@ -36,7 +36,8 @@ def test_paper_gains_satisfy_19_and_20_with_lambdas_by_hand():
     assert r.paper_ultimate_bound == pytest.approx(math.sqrt(l4 / (l1 * l3)))
 
 
-@pytest.mark.parametrize("kp, kd, ok19, ok20", [(0.004, 1.0, False, True), (5.0, 0.003, True, False),
+@pytest.mark.parametrize("kp, kd, ok19, ok20",
+                         [(0.004, 1.0, False, True), (5.0, 0.003, True, False),
                                                  (0.0044, 0.00335, False, False)])
 def test_violated_conditions_give_no_bound(kp, kd, ok19, ok20):
     r = stability_report(0.0022, 1e-4, 1.0, kp, kd)
@@ -166,7 +167,8 @@ def test_emulated_lugre_plant_diverges_exactly_where_the_radius_says(kd, diverge
 
 
 def test_sampled_loop_refuses_bad_arguments():
-    for args in ((0.0, 5.0, 1.0, T), (M, 5.0, 1.0, 0.0), (M, math.nan, 1.0, T), (M, 5.0, math.inf, T)):
+    for args in ((0.0, 5.0, 1.0, T), (M, 5.0, 1.0, 0.0), (M, math.nan, 1.0, T),
+                 (M, 5.0, math.inf, T)):
         with pytest.raises(ValueError):
             sampled_loop_spectral_radius(*args)
     with pytest.raises(ValueError):

@@ -376,7 +376,8 @@ def test_bad_inputs_and_unfitted():
     assert one.predict_one(0.5) == pytest.approx(0.5, abs=EPS + 1e-9)
     with pytest.raises(RuntimeError):
         SplineSVR().predict([0.0])
-    m = SplineSVR().fit(np.linspace(-1, 1, 20).reshape(-1, 1), lugre_static(np.linspace(-1, 1, 20)))
+    m = SplineSVR().fit(np.linspace(-1, 1, 20).reshape(-1, 1),
+                        lugre_static(np.linspace(-1, 1, 20)))
     assert m.predict(np.zeros((3, 1))).shape == (3,)
 
 
@@ -408,7 +409,8 @@ def test_model_round_trip_is_exact(tmp_path, sparse300, data300):
     loaded = SplineSVR.load(path)
     for name in ("knots_", "knot_values_", "knot_slopes_", "support_vectors_", "dual_coef_"):
         np.testing.assert_array_equal(getattr(loaded, name), getattr(sparse300, name))
-    for name in ("offset_", "intercept_", "linear_coef_", "objective_", "n_on_tube_", "C", "epsilon"):
+    for name in ("offset_", "intercept_", "linear_coef_", "objective_", "n_on_tube_", "C",
+                 "epsilon"):
         assert getattr(loaded, name) == getattr(sparse300, name)
     grid = np.linspace(-1.5, 1.5, 301)
     assert [loaded.predict_one(x) for x in grid] == [sparse300.predict_one(x) for x in grid]

@@ -93,7 +93,8 @@ class MessageDefinitions:
 
     def _append_dependencies(self, type_name: str, seen: set[str], depth: int) -> str:
         if depth <= 0:
-            raise DefinitionNotFoundError(f"dependencies of {type_name} nest deeper than {_MAX_DEPTH}")
+            raise DefinitionNotFoundError(f"dependencies of {type_name} nest deeper than "
+                                          f"{_MAX_DEPTH}")
         text = self.msg_text(type_name)
         package, _ = split_type_name(type_name)
         result = [text]

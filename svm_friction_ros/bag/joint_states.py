@@ -41,7 +41,8 @@ def read_joint_states(bag: BagReader | Path | str, topic: str, joint: int = 0) -
             return read_joint_states(reader, topic, joint)
     bag.require_topics(topic)
     if bag.topics[topic].type != JOINT_STATE_TYPE:
-        raise BagError(f"{bag.path}: topic {topic} is {bag.topics[topic].type}, not {JOINT_STATE_TYPE}")
+        raise BagError(f"{bag.path}: topic {topic} is {bag.topics[topic].type}, not "
+                       f"{JOINT_STATE_TYPE}")
     count = bag.topics[topic].message_count
     stamp = np.empty(count)
     log_time = np.empty(count, dtype=np.int64)

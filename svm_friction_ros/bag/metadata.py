@@ -47,7 +47,8 @@ def duration_nanoseconds(record: dict) -> int:
 
 
 def qos_profile_record(history: str, depth: int, reliability: str, durability: str,
-                       deadline_ns: int = INFINITE_DURATION_NS, lifespan_ns: int = INFINITE_DURATION_NS,
+                       deadline_ns: int = INFINITE_DURATION_NS,
+                       lifespan_ns: int = INFINITE_DURATION_NS,
                        liveliness: str = "automatic",
                        liveliness_lease_duration_ns: int = INFINITE_DURATION_NS,
                        avoid_ros_namespace_conventions: bool = False) -> dict:

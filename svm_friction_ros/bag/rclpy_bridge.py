@@ -76,7 +76,8 @@ def _policy(record: dict, policy: str):
 def subscription_qos(offered: list[QoSProfile], depth: int) -> QoSProfile:
     """What a recorder must request to match every publisher offering `offered`."""
     reliable = bool(offered) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
-    latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                                    for q in offered)
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST, depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
@@ -89,7 +90,8 @@ def publisher_qos(recorded: list[dict], depth: int) -> QoSProfile:
     if not recorded or any({k: p[k] for k in keys} != {k: recorded[0][k] for k in keys}
                            for p in recorded):
         return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
     first = recorded[0]
     profile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                          reliability=_policy(first, "reliability"),

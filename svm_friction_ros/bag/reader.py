@@ -95,12 +95,13 @@ class BagReader:
             header = reader.get_header()
             summary = reader.get_summary()
         except DAMAGE_ERRORS as error:
-            raise BagError(f"{self.path}: truncated or unfinished MCAP ({describe_error(error)}); if its "
-                           f"recording was killed, run `bag_repair {self.bag_dir}`") from None
+            raise BagError(f"{self.path}: truncated or unfinished MCAP ({describe_error(error)}); "
+                           f"if its recording was killed, run `bag_repair {self.bag_dir}`") from None
         if header.profile != Profile.ROS2:
             raise BagError(f"{self.path}: MCAP profile {header.profile!r} is not rosbag2's 'ros2'")
         if summary is None or summary.statistics is None:
-            raise BagError(f"{self.path}: no summary or statistics; run `bag_repair {self.bag_dir}`")
+            raise BagError(f"{self.path}: no summary or statistics; run `bag_repair "
+                           f"{self.bag_dir}`")
         self._reader = reader
         self._summary = summary
         counts = summary.statistics.channel_message_counts
@@ -112,8 +113,8 @@ class BagReader:
             if schema is None:
                 raise BagError(f"{self.path}: topic {channel.topic} has no schema (no type)")
             if channel.message_encoding != MessageEncoding.CDR:
-                raise BagError(f"{self.path}: topic {channel.topic} is {channel.message_encoding!r}, "
-                               "not rosbag2's 'cdr'")
+                raise BagError(f"{self.path}: topic {channel.topic} is "
+                               f"{channel.message_encoding!r}, not rosbag2's 'cdr'")
             try:
                 qos = load_qos_profiles(channel.metadata.get("offered_qos_profiles", ""))
             except ValueError:
@@ -159,7 +160,8 @@ class BagReader:
             self.require_topics(*wanted)
         try:
             for _, channel, message in self._reader.iter_messages(
-                    topics=wanted, starting_at=start_time, ending_before=end_time, log_time_order=True):
+                    topics=wanted, starting_at=start_time, ending_before=end_time,
+                    log_time_order=True):
                 yield BagMessage(channel.topic, self._types[channel.id], message.log_time,
                                  message.publish_time, message.sequence, message.data)
         except DAMAGE_ERRORS as error:

@@ -45,8 +45,8 @@ class RepairReport:
         if self.already_complete:
             return f"{self.bag_file}: complete, {self.messages_kept} messages; metadata.yaml rebuilt"
         lines = [f"{self.bag_file}: repaired, kept {self.messages_kept} messages in "
-                 f"{self.chunks_kept} complete chunks; dropped {self.bytes_dropped} bytes after the "
-                 f"last complete record ({self.stopped_because})"]
+                 f"{self.chunks_kept} complete chunks; dropped {self.bytes_dropped} bytes after "
+                 f"the last complete record ({self.stopped_because})"]
         lines += [f"  {topic}: {count}" for topic, count in sorted(self.counts.items())]
         if self.damaged_file is not None:
             lines.append(f"  damaged original kept as {self.damaged_file}")
@@ -80,7 +80,8 @@ def repair_bag(path: Path, keep_damaged: bool = True,
     try:
         with BagReader(bag_file) as reader:
             reader.verify()
-            metadata = BagMetadata(relative_file_path=bag_file.name, topics=list(reader.topics.values()),
+            metadata = BagMetadata(relative_file_path=bag_file.name,
+                                   topics=list(reader.topics.values()),
                                    starting_time_ns=reader.start_time,
                                    duration_ns=reader.end_time - reader.start_time)
         metadata.write(bag_dir)
@@ -145,7 +146,8 @@ def _salvage(source: Path, target: Path, chunk_size: int) -> RepairReport:
             else:
                 report.stopped_because = "end of file"
         except DAMAGE_ERRORS as error:
-            report.stopped_because = ("the file ends after its last complete record" if good_until == size
+            report.stopped_because = ("the file ends after its last complete record"
+                                      if good_until == size
                                       else f"first damaged record: {describe_error(error)}")
         finally:
             metadata = writer.close()
@@ -177,7 +179,8 @@ def main(argv=None) -> int:
                     f"chunk, rebuild the MCAP summary and {METADATA_FILE}.")
     parser.add_argument("bag", type=Path, help="bag folder or its .mcap file")
     parser.add_argument("--discard-damaged", action="store_true",
-                        help=f"delete the damaged original instead of keeping it as *{DAMAGED_SUFFIX}")
+                        help="delete the damaged original instead of keeping it as "
+                             f"*{DAMAGED_SUFFIX}")
     parser.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE,
                         help="chunk size in bytes of the rewritten file (default %(default)s)")
     args = parser.parse_args(argv)

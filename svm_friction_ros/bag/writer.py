@@ -22,7 +22,8 @@ from .definitions import DefinitionNotFoundError, MessageDefinitions
 from .metadata import BagMetadata, dump_qos_profiles, TopicInfo
 
 DEFAULT_CHUNK_SIZE = 256 * 1024
-COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}
 LIBRARY = "svm_friction_ros bag writer (mcap-python)"
 
 
@@ -72,7 +73,8 @@ class McapBagFile:
     def __init__(self, path: Path, chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
                  definitions: MessageDefinitions | None = None):
         if compression not in COMPRESSIONS:
-            raise ValueError(f"compression must be one of {sorted(COMPRESSIONS)}, not {compression!r}")
+            raise ValueError(f"compression must be one of {sorted(COMPRESSIONS)}, not "
+                             f"{compression!r}")
         if chunk_size < 1024:
             raise ValueError(f"chunk_size must be at least 1024 bytes, not {chunk_size}")
         self.path = Path(path)
@@ -113,10 +115,12 @@ class McapBagFile:
             self._schema_ids[type_name] = self._writer.register_schema(
                 name=type_name, encoding=SchemaEncoding.ROS2 if definition else "",
                 data=definition.encode("utf-8"))
-        topic = TopicInfo(name=name, type=type_name, offered_qos_profiles=list(offered_qos_profiles),
+        topic = TopicInfo(name=name, type=type_name,
+                          offered_qos_profiles=list(offered_qos_profiles),
                           type_description_hash=type_description_hash)
         channel_id = self._writer.register_channel(
-            topic=name, message_encoding=MessageEncoding.CDR, schema_id=self._schema_ids[type_name],
+            topic=name, message_encoding=MessageEncoding.CDR,
+            schema_id=self._schema_ids[type_name],
             metadata={"offered_qos_profiles": dump_qos_profiles(topic.offered_qos_profiles),
                       "topic_type_hash": type_description_hash})
         self._channels[channel_id] = _Channel(topic)
@@ -149,7 +153,8 @@ class McapBagFile:
         firsts = [c.first_log_time for c in self._channels.values() if c.first_log_time >= 0]
         lasts = [c.last_log_time for c in self._channels.values() if c.last_log_time >= 0]
         start = min(firsts) if firsts else self.opened_ns
-        return BagMetadata(relative_file_path=self.path.name, topics=topics, starting_time_ns=start,
+        return BagMetadata(relative_file_path=self.path.name, topics=topics,
+                           starting_time_ns=start,
                            duration_ns=(max(lasts) - start) if lasts else 0)
 
     def close(self) -> BagMetadata:
@@ -174,7 +179,8 @@ class BagWriter(McapBagFile):
     and its parent must be writable: both are checked here, before anything is recorded.
     """
 
-    def __init__(self, bag_dir: Path, chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
+    def __init__(self, bag_dir: Path, chunk_size: int = DEFAULT_CHUNK_SIZE,
+                 compression: str = "zstd",
                  overwrite: bool = False, definitions: MessageDefinitions | None = None):
         self.bag_dir = Path(bag_dir)
         _prepare_bag_dir(self.bag_dir, overwrite)
