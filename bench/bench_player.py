@@ -1,6 +1,7 @@
 """
-How late the player publishes a 1 kHz bag on a loaded machine: normal scheduling against
-SCHED_FIFO (`realtime_priority`).
+How late the player publishes a 1 kHz bag on a loaded machine.
+
+Normal scheduling against SCHED_FIFO (`realtime_priority`).
 
 A bag of --duration seconds of /servo/state at 1 kHz is replayed into a recorder node (the
 subscriber a replay usually has) while --load CPU-bound processes compete for the CPUs. The

@@ -157,11 +157,13 @@ def cli_environment(env: dict) -> dict:
 def ros2_param_get(processes: Processes, env: dict, node: str, name: str, stop,
                    verb_timeout: float, daemon: bool = False) -> dict:
     """
-    One `ros2 param get` (--no-daemon unless `daemon`): wall time; the verb's own CPU time (user + system of all
-    its threads, from wait4); of its main thread the time on a CPU and waiting for one (the run
-    queue, /proc/<pid>/schedstat, last read ≤ 20 ms before it exited), so that the rest, the
-    time it slept, is the verb's fixed 2 × 0.5 s discovery spins plus waiting for discovery and
-    for the answer; exit status and output. Ends early when `stop()` says a node has exited.
+    One `ros2 param get` (--no-daemon unless `daemon`): wall time.
+
+    The verb's own CPU time (user + system of all its threads, from wait4); of its main thread the
+    time on a CPU and waiting for one (the run queue, /proc/<pid>/schedstat, last read ≤ 20 ms
+    before it exited), so that the rest, the time it slept, is the verb's fixed 2 × 0.5 s discovery
+    spins plus waiting for discovery and for the answer; exit status and output. Ends early when
+    `stop()` says a node has exited.
     """
     started = time.monotonic()
     output = tempfile.TemporaryFile()
@@ -237,8 +239,10 @@ class NodeWatch:
 
 class Bench:
     """
-    This process on the graph: a client node with its own executor, spun only while a call
-    is pending, and a diagnostics node spun by a thread of its own.
+    This process on the graph.
+
+    A client node with its own executor, spun only while a call is pending, and a diagnostics node
+    spun by a thread of its own.
     """
 
     def __init__(self, domain_id: int):
@@ -305,9 +309,11 @@ class Bench:
 
     def connect(self, deadline: float, alive) -> dict:
         """
-        Fresh get_parameters clients for the nodes just started; wait until discovered, then
-        until each has answered once (a request sent right after discovery can be lost, so one
-        is sent again every 2 s while none is answered). Returns the seconds each took.
+        Fresh get_parameters clients for the nodes just started.
+
+        Wait until discovered, then until each has answered once (a request sent right after
+        discovery can be lost, so one is sent again every 2 s while none is answered). Returns the
+        seconds each took.
         """
         from rcl_interfaces.srv import GetParameters
 
@@ -643,9 +649,10 @@ def median(values) -> float:
 
 def summarize(phases: list[dict], variants: list[str]) -> dict:
     """
-    Pool each (variant, load) over the rounds; ratios and differences against the idle
-    baseline under the same load. Phases cut short by a node's exit are pooled as far as they
-    went; the exits are listed with the entry.
+    Pool each (variant, load) over the rounds.
+
+    Ratios and differences against the idle baseline under the same load. Phases cut short by a
+    node's exit are pooled as far as they went; the exits are listed with the entry.
     """
     summary = {}
     for variant in variants:

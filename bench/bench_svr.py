@@ -96,8 +96,10 @@ def run_child(kind, n, solver="sparse", backend=None, timeout=900, trace=False, 
 
 def sklearn_reference(v, y):
     """
-    libsvm with the precomputed spline kernel on shifted velocities; its objective both as
-    the primal (9) of the function it returns and as -(11) of its dual coefficients.
+    libsvm with the precomputed spline kernel on shifted velocities.
+
+    Its objective both as the primal (9) of the function it returns and as -(11) of its dual
+    coefficients.
     """
     from sklearn.svm import SVR
     z = v - v.min()

@@ -1,4 +1,5 @@
-"""Soak run: plant, controller and recorder as separate processes at 1 kHz for N minutes.
+"""
+Soak run: plant, controller and recorder as separate processes at 1 kHz for N minutes.
 
     .venv/bin/python bench/soak.py --minutes 10          # the issue's run
     .venv/bin/python bench/soak.py --minutes 2 --out out/soak

@@ -1,4 +1,5 @@
-"""Paper-style figures and the metrics table from recorded bags (one run, or PD against PD + SVM).
+"""
+Paper-style figures and the metrics table from recorded bags (one run, or PD against PD + SVM).
 
     bag_report out/pipeline/system1_pd/bag out/pipeline/system1_pd_svm/bag --out out/report
 
@@ -92,8 +93,12 @@ def _rows_of(stamps: np.ndarray, wanted: np.ndarray) -> np.ndarray:
 def write_report(bags: list[Path], labels: list[str], out: Path,
                  window: tuple[float, float] = DEFAULT_WINDOW,
                  namespace: str | None = None) -> dict[str, Path]:
-    """Per bag: position and velocity tracking, torque, true against estimated friction; with more
-    than one bag, the position and velocity errors side by side; the metrics table of all."""
+    """
+    Per bag: position and velocity tracking, torque, true against estimated friction.
+
+    With more than one bag, the position and velocity errors side by side; the metrics table of
+    all.
+    """
     out.mkdir(parents=True, exist_ok=True)
     runs = [(label, trajectory_from_bag(bag, namespace)) for bag, label in zip(bags, labels)]
     end = min(float(trajectory.t[-1]) for _, trajectory in runs)

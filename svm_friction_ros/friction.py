@@ -130,8 +130,10 @@ class LuGreFriction:
 
 class StribeckFriction:
     """
-    Set-valued law (30)-(32): f = b ẋ + f0(ẋ), with f0 = g⁺(ẋ) for ẋ > 0, −g⁻(ẋ) for ẋ < 0 and
-    any value in [−f_s⁻, f_s⁺] at ẋ = 0;  g(ẋ) = f_c + (f_s − f_c) e^{−|ẋ|/v_s}.
+    Set-valued law (30)-(32).
+
+    f = b ẋ + f0(ẋ), with f0 = g⁺(ẋ) for ẋ > 0, −g⁻(ẋ) for ẋ < 0 and any value in [−f_s⁻, f_s⁺] at
+    ẋ = 0;  g(ẋ) = f_c + (f_s − f_c) e^{−|ẋ|/v_s}.
 
     b, f_s, f_c and v_s are (ẋ > 0, ẋ < 0) pairs (Table 2). At rest the force is whatever keeps
     the mass at rest, as long as it lies within the stiction bounds; the plant resolves that.

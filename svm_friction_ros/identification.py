@@ -55,8 +55,10 @@ def pairs_from_friction(velocity, friction) -> Pairs:
 def pairs_from_dynamics(velocity, torque, sample_period: float, inertia: float,
                         window: int = 21, polyorder: int = 2) -> Pairs:
     """
-    Pairs from (1) on a hardware log: ``velocity[k]`` measured at sample k, ``torque[k]`` the
-    torque held over the sample that ended at k (the state message's effort).
+    Pairs from (1) on a hardware log.
+
+    ``velocity[k]`` measured at sample k, ``torque[k]`` the torque held over the sample that ended
+    at k (the state message's effort).
     """
     v = np.asarray(velocity, float)
     u = np.asarray(torque, float)
@@ -77,8 +79,10 @@ def pairs_from_dynamics(velocity, torque, sample_period: float, inertia: float,
 def pairs_from_staircase(time, velocity, torque, reference_velocity,
                          settle_time: float = 0.5, min_plateau: float = 0.2) -> Pairs:
     """
-    One pair per constant-velocity plateau of the reference: mean velocity, mean torque, taken
-    after ``settle_time`` into the plateau and only where at least ``min_plateau`` s remain.
+    One pair per constant-velocity plateau of the reference.
+
+    Mean velocity, mean torque, taken after ``settle_time`` into the plateau and only where at
+    least ``min_plateau`` s remain.
     """
     t, v, u, vd = (np.asarray(a, float) for a in (time, velocity, torque, reference_velocity))
     if not (t.shape == v.shape == u.shape == vd.shape) or t.ndim != 1:
@@ -102,9 +106,11 @@ def pairs_from_staircase(time, velocity, torque, reference_velocity,
 
 def reduce_pairs(pairs: Pairs, bins: int = 0, decimate: int = 1) -> Pairs:
     """
-    Fewer pairs for a faster fit: every ``decimate``-th pair, then (if ``bins``) the mean pair of
-    each of ``bins`` equal-width velocity bins per direction (empty bins dropped). Binning each
-    direction on its own keeps every bin on one side of the friction jump at v = 0.
+    Fewer pairs for a faster fit.
+
+    Every ``decimate``-th pair, then (if ``bins``) the mean pair of each of ``bins`` equal-width
+    velocity bins per direction (empty bins dropped). Binning each direction on its own keeps every
+    bin on one side of the friction jump at v = 0.
     """
     if decimate < 1 or bins < 0:
         raise ValueError("decimate must be ≥ 1 and bins ≥ 0")

@@ -82,8 +82,9 @@ class DeadlineClock:
 
     def advance(self, finished_ns: int) -> bool:
         """
-        The sample due at next_ns finished at `finished_ns`: set the next deadline; True when
-        a whole period was missed.
+        The sample due at next_ns finished at `finished_ns`: set the next deadline.
+
+        True when a whole period was missed.
         """
         self.next_ns += self.period_ns
         if finished_ns <= self.next_ns:

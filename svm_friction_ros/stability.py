@@ -1,6 +1,7 @@
 """
-Theorem 1 of the paper in numbers: conditions (19)-(20) and the error bound of (21)-(29);
-and the sampled loop's own limit on the gains, which the continuous-time theorem does not see.
+Theorem 1 of the paper in numbers: conditions (19)-(20) and the error bound of (21)-(29).
+
+And the sampled loop's own limit on the gains, which the continuous-time theorem does not see.
 
 With ρ = f̂ − f − m·ẍ_d bounded by λ4 = ε + m·A_M (18), the Lyapunov function
 V = ½mė² + mėe + ½(kp+kd)e² (21) satisfies

@@ -1,6 +1,7 @@
 """
-ε-SVR with the spline kernel (12) of Zheng, Su & Müller — kernel, QP solvers, fast predictor,
-model file.  ROS-free: numpy, scipy, clarabel, osqp.
+ε-SVR with the spline kernel (12) of Zheng, Su & Müller.
+
+Kernel, QP solvers, fast predictor, model file. ROS-free: numpy, scipy, clarabel, osqp.
 
 The kernel and the velocity offset
 ----------------------------------
@@ -504,8 +505,9 @@ class SplineSVR:
 
     def predict_one(self, v: float) -> float:
         """
-        f̂(v) for one velocity: a bisection in the knots and a cubic — O(log n), plain Python
-        floats (about a microsecond).
+        f̂(v) for one velocity: a bisection in the knots and a cubic.
+
+        O(log n), plain Python floats (about a microsecond).
         """
         s = float(v) + self._off
         i = bisect_right(self._k, s) - 1

@@ -1,4 +1,5 @@
-"""The loop's topic names, in one place for the nodes, the reports and the tools.
+"""
+The loop's topic names, in one place for the nodes, the reports and the tools.
 
 The loop topics are relative, so a whole loop moves into a namespace with `__ns:=/axis1` (or a
 launch file's namespace) and two loops share a domain without crosstalk. /diagnostics stays

@@ -1,6 +1,8 @@
 """
-Independent references for the plant: the paper's equations written out again and integrated
-by ``scipy.integrate.solve_ivp`` at tight tolerances, sample by sample with the torque held.
+Independent references for the plant.
+
+The paper's equations written out again and integrated by ``scipy.integrate.solve_ivp`` at tight
+tolerances, sample by sample with the torque held.
 
 Shared by ``test_plant.py`` and ``bench/bench_plant.py``; nothing here uses the package's code.
 """
@@ -70,8 +72,10 @@ def stribeck_slip_rhs(_t, state, torque, direction):
 
 def stribeck_sample(state, torque, t0, period):
     """
-    One held-torque sample of the Table 2 system: stick while −fs⁻ ≤ u ≤ fs⁺ at rest, else slip
-    by solve_ivp (DOP853) with a terminal event at ẋ = 0, then decide again at that instant.
+    One held-torque sample of the Table 2 system.
+
+    Stick while −fs⁻ ≤ u ≤ fs⁺ at rest, else slip by solve_ivp (DOP853) with a terminal event at ẋ
+    = 0, then decide again at that instant.
     """
     x, v = state
     t = t0
@@ -100,8 +104,9 @@ def stribeck_sample(state, torque, t0, period):
 
 def stribeck_closed_loop(samples, period=1e-3, controller=paper_pd_torque):
     """
-    States (x, ẋ) at every sample of the Table 2 system under ``controller``; an array of
-    shape (samples + 1, 2).
+    States (x, ẋ) at every sample of the Table 2 system under ``controller``.
+
+    An array of shape (samples + 1, 2).
     """
     state = (0.0, 0.0)
     states = [state]

@@ -1,5 +1,8 @@
-"""Bags of offline runs, written the way the recorder writes the nodes' topics — the input for
-tests of the tools that read bags (trainer, reports), independent of a live graph."""
+"""
+Bags of offline runs, written the way the recorder writes the nodes' topics.
+
+The input for tests of the tools that read bags (trainer, reports), independent of a live graph.
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -42,9 +45,13 @@ def topic_rows(run: Trajectory, k: int) -> dict:
 
 def write_run_bag(bag: Path, run: Trajectory, topics=None, arrival_jitter_ns: int = 0,
                   skip: dict | None = None, namespaces=("/",)) -> Path:
-    """Write `run` as a bag; `arrival_jitter_ns` shuffles log times like a real-time recording,
-    `skip` maps a topic to sample indices whose message is missing; the loop's topics are
-    written in each of `namespaces` (as loops in /axis1, /axis2 recorded by one recorder)."""
+    """
+    Write `run` as a bag.
+
+    `arrival_jitter_ns` shuffles log times like a real-time recording, `skip` maps a topic to
+    sample indices whose message is missing; the loop's topics are written in each of `namespaces`
+    (as loops in /axis1, /axis2 recorded by one recorder).
+    """
     rng = np.random.default_rng(0)
     skip = skip or {}
     with BagWriter(bag) as writer:

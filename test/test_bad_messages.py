@@ -42,9 +42,10 @@ RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 class ControllerContract:
     """
-    What the controller must do with each state: the order of the checks is shape, then
-    finiteness, then 'after the last answered stamp' and 'not too far after it', then a finite
-    torque.
+    What the controller must do with each state.
+
+    The order of the checks is shape, then finiteness, then 'after the last answered stamp' and
+    'not too far after it', then a finite torque.
     """
 
     def __init__(self):
@@ -162,9 +163,10 @@ def test_every_bad_state_is_counted_and_only_good_ones_get_their_exact_torque(co
 
 def test_a_burst_of_bad_states_is_counted_but_logged_throttled(controller):
     """
-    400 bad states at 1 kHz: counted (keep-last 10 may drop a few of a burst when the
-    loaded machine stalls the controller, never more than were sent), at most one warning a
-    second; and the next good state is answered.
+    400 bad states at 1 kHz.
+
+    Counted (keep-last 10 may drop a few of a burst when the loaded machine stalls the controller,
+    never more than were sent), at most one warning a second; and the next good state is answered.
     """
     warnings_before = controller.node.output().count(" ignored (")
     before = controller.counts_reported()

@@ -1,6 +1,8 @@
 """
-The bag layer without a ROS graph: rosbag2-convention MCAP and metadata.yaml, independent
-readers (mcap with CRC checks, mcap-ros2-support), refusal of every kind of bad bag, repair.
+The bag layer without a ROS graph.
+
+rosbag2-convention MCAP and metadata.yaml, independent readers (mcap with CRC checks,
+mcap-ros2-support), refusal of every kind of bad bag, repair.
 """
 from __future__ import annotations
 

@@ -1,5 +1,9 @@
-"""Reports from bags: the run read back from a bag is the run that was recorded, aligned by
-sample stamps however the messages arrived; the table matches the metrics of the runs."""
+"""
+Reports from bags.
+
+The run read back from a bag is the run that was recorded, aligned by sample stamps however the
+messages arrived; the table matches the metrics of the runs.
+"""
 import subprocess
 import sys
 from pathlib import Path

@@ -1,6 +1,8 @@
 """
-The standard ament_python layout: a real `colcon build` installs what `ros2 run` needs, and a
-node started the way `ros2 run svm_friction_ros plant_node` starts it works.
+The standard ament_python layout.
+
+A real `colcon build` installs what `ros2 run` needs, and a node started the way `ros2 run
+svm_friction_ros plant_node` starts it works.
 """
 import os
 import subprocess

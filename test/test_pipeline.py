@@ -1,6 +1,8 @@
 """
-The README's main job, short: PD run recorded, trainer on that bag, PD + SVM recorded, the
-system-1 model reused on system 2, the report from the four bags — all as real processes.
+The README's main job, short.
+
+PD run recorded, trainer on that bag, PD + SVM recorded, the system-1 model reused on system 2, the
+report from the four bags — all as real processes.
 """
 from pathlib import Path
 import subprocess

@@ -99,8 +99,9 @@ def test_stribeck_breaks_away_in_the_direction_of_the_torque(torque, direction):
 
 def test_stribeck_breakaway_with_a_stiff_viscous_term_settles_without_sign_errors():
     """
-    b = 10⁴ makes v' = −b/m·v a 4·10⁶ 1/s mode; the breakaway still leaves rest forwards and
-    settles on v* = Δu / (b − (fs − fc)/vs).
+    b = 10⁴ makes v' = −b/m·v a 4·10⁶ 1/s mode.
+
+    The breakaway still leaves rest forwards and settles on v* = Δu / (b − (fs − fc)/vs).
     """
     plant = ServoPlant(ref.TABLE2_MASS, friction_from_parameters("stribeck", {"b_pos": 1e4}))
     excess = 1e-4
@@ -249,8 +250,10 @@ def test_plant_arguments_are_validated(arguments):
 
 def test_over_speed_trips_the_drive_at_the_first_sample_above_the_limit():
     """
-    A constant 1 N·m accelerates the Table 1 plant by ~450 rad/s²: the sample that ends above
-    velocity_limit is refused, and the plant keeps the last state within the limit.
+    A constant 1 N·m accelerates the Table 1 plant by ~450 rad/s².
+
+    The sample that ends above velocity_limit is refused, and the plant keeps the last state within
+    the limit.
     """
     limit = 2.0
     plant = ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1(),

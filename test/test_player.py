@@ -1,5 +1,9 @@
-"""player_node as a real process: a recorded stream comes back with its content and timing, and
-the rate, start offset, topic filter, looping and /clock options do what they say."""
+"""
+player_node as a real process.
+
+A recorded stream comes back with its content and timing, and the rate, start offset, topic filter,
+looping and /clock options do what they say.
+"""
 from __future__ import annotations
 
 import json
@@ -46,9 +50,12 @@ def write_bag(bag_dir, count: int = 1000, period_ns: int = 1_000_000):
 
 
 def collect_with_arrival(probe, msg_type, topic):
-    """[(publish time in ns, message)] of a topic, filled while the probe spins. The time is the
-    middleware's source timestamp, taken when the player published: it measures the player,
-    not the transport or the probe's own callback latency."""
+    """
+    [(publish time in ns, message)] of a topic, filled while the probe spins.
+
+    The time is the middleware's source timestamp, taken when the player published: it measures the
+    player, not the transport or the probe's own callback latency.
+    """
     received = []
     probe.node.create_subscription(
         msg_type, topic, lambda m, info: received.append((info["source_timestamp"], m)), RELIABLE)
@@ -56,12 +63,14 @@ def collect_with_arrival(probe, msg_type, topic):
 
 
 def replay_timing(publish_ns, bag_times_ns, rate: float = 1.0, windows: int = 20):
-    """(speed ratio, lateness in ms) of a replay against its bag.
+    """
+    (speed ratio, lateness in ms) of a replay against its bag.
 
     A player can be late (not scheduled on a loaded machine) but never early, so the schedule it
     keeps shows in its least-late message of each window: the speed ratio is 1 + the Theil-Sen
     slope of those minima over bag time (robust to windows the player spent starved), and the
-    lateness of every message is measured from that line."""
+    lateness of every message is measured from that line.
+    """
     due = np.asarray(bag_times_ns, dtype=float) / rate
     offset = np.asarray(publish_ns, dtype=float) - due
     windows_of = np.array_split(np.arange(len(offset)), windows)

@@ -1,7 +1,11 @@
-"""The player's rosbag2-style controls: PlaybackClock on its own, then player_node started with
-`ros2 run` and driven with the real `ros2 service call` and `ros2 param set` (test/ros2_cli.py),
-each test on a domain of its own. Timing is measured from the middleware's source timestamps of
-what the player published (test_player.replay_timing)."""
+"""
+The player's rosbag2-style controls.
+
+PlaybackClock on its own, then player_node started with `ros2 run` and driven with the real `ros2
+service call` and `ros2 param set` (test/ros2_cli.py), each test on a domain of its own. Timing is
+measured from the middleware's source timestamps of what the player published
+(test_player.replay_timing).
+"""
 import re
 import threading
 import time
@@ -179,9 +183,12 @@ def bag_time(k: int) -> int:
 
 
 def run_player(graph, bag, **params):
-    """`ros2 run svm_friction_ros player_node --ros-args -p bag:=… -p …`; it waits for one
-    subscriber (the probe) and runs SCHED_FIFO where permitted, so the timing asserted is the
-    player's and not that of a loaded machine (see test_player)."""
+    """
+    `ros2 run svm_friction_ros player_node --ros-args -p bag:=… -p …`.
+
+    It waits for one subscriber (the probe) and runs SCHED_FIFO where permitted, so the timing
+    asserted is the player's and not that of a loaded machine (see test_player).
+    """
     params = {"bag": bag, "wait_for_subscribers": 1, "realtime_priority": 10, **params}
     args = []
     for name, value in params.items():
@@ -193,10 +200,13 @@ TRIGGER_RESPONSE = re.compile(r"Trigger_Response\(success=(True|False), message=
 
 
 def trigger(graph, service: str, idempotent: bool = True, accept=lambda answer: True):
-    """`ros2 service call /player_node/<service> std_srvs/srv/Trigger` → (success, message).
-    An idempotent call is made again until it is answered (a `ros2` process that started before
-    the node, or lost its response, is killed at its timeout); `accept` may ask for another
-    answer, for a state that is reached by itself (the playback thread starting)."""
+    """
+    `ros2 service call /player_node/<service> std_srvs/srv/Trigger` → (success, message).
+
+    An idempotent call is made again until it is answered (a `ros2` process that started before the
+    node, or lost its response, is killed at its timeout); `accept` may ask for another answer, for
+    a state that is reached by itself (the playback thread starting).
+    """
     args = ["service", "call", f"/player_node/{service}", "std_srvs/srv/Trigger"]
 
     def answer(result):
@@ -220,8 +230,12 @@ def stamps(received) -> np.ndarray:
 
 
 def assert_recorded_spacing(received, rate: float = 1.0):
-    """Published at the bag's spacing / rate: the replay's speed ratio is 1 and the median
-    message on its line, and the first 50 messages span their recorded time (not a burst)."""
+    """
+    Published at the bag's spacing / rate.
+
+    The replay's speed ratio is 1 and the median message on its line, and the first 50 messages
+    span their recorded time (not a burst).
+    """
     bag_times = [bag_time(k) for k in positions(received)]
     ratio, lateness = replay_timing(stamps(received), bag_times, rate=rate, windows=10)
     span = (stamps(received)[49] - stamps(received)[0]) * rate / (bag_times[49] - bag_times[0])

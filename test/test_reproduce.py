@@ -81,8 +81,10 @@ def test_all_paper_figures_are_written_as_png(reproduction):
 @pytest.mark.parametrize("name", RUNS)
 def test_closed_loop_error_respects_theorem_1_bound(reproduction, name):
     """
-    (29), corrected, with ε the modelling error that actually held on the run (15): f̂ = 0 for
-    PD alone, and near ẋ = 0 no smooth f̂ meets the paper's ε = 1e-4, so ε = max |f̂ − f|.
+    (29), corrected, with ε the modelling error that actually held on the run (15).
+
+    f̂ = 0 for PD alone, and near ẋ = 0 no smooth f̂ meets the paper's ε = 1e-4, so ε = max |f̂ −
+    f|.
     """
     out, _ = reproduction
     run = Trajectory.load(out / f"{name}.npz")

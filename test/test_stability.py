@@ -1,6 +1,7 @@
 """
-Theorem 1 numbers against the paper's formulas written out here, and the bound on a real run;
-the sampled loop's spectral radius against Jury's conditions, a time-domain run of the same
+Theorem 1 numbers against the paper's formulas written out here, and the bound on a real run.
+
+The sampled loop's spectral radius against Jury's conditions, a time-domain run of the same
 difference equation, and the emulated plant.
 """
 import math
@@ -99,7 +100,8 @@ M, T = 0.0022, 1e-3
 
 def jury_stable(mass, kp, kd, period) -> bool:
     """
-    Jury's test on z² + a1·z + a0 of the ZOH double integrator under PD, written out:
+    Jury's test on z² + a1·z + a0 of the ZOH double integrator under PD, written out.
+
     a1 = kp·T²/2m + kd·T/m − 2, a0 = 1 − kd·T/m + kp·T²/2m.
     """
     a1 = kp * period ** 2 / (2 * mass) + kd * period / mass - 2.0
@@ -120,8 +122,10 @@ def test_sampled_loop_radius_agrees_with_jury_and_the_closed_form_limits(kp, kd)
 @pytest.mark.parametrize("kp, kd", [(5.0, 1.0), (5.0, 2.5), (300.0, 1.5)])
 def test_sampled_loop_radius_is_the_growth_rate_of_the_difference_equation(kp, kd, delay):
     """
-    The eigenvalue answer against stepping the same loop in the time domain: exact ZOH steps of
-    m·ẍ = u with u computed from the state `delay` samples before. ‖state‖^(1/n) → radius.
+    The eigenvalue answer against stepping the same loop in the time domain.
+
+    Exact ZOH steps of m·ẍ = u with u computed from the state `delay` samples before. ‖state‖^(1/n)
+    → radius.
     """
     x, v, n = 1e-3, 0.0, 4000
     queue = [0.0] * delay
@@ -148,9 +152,11 @@ def test_a_delayed_command_lowers_the_kd_limit():
 @pytest.mark.parametrize("kd, diverges", [(0.9 * 2 * M / T, False), (1.1 * 2 * M / T, True)])
 def test_emulated_lugre_plant_diverges_exactly_where_the_radius_says(kd, diverges):
     """
-    The emulated plant with Table 1 friction under PD, sine reference, 60 ms: the tracking
-    error stays small below the limit; above it the velocity grows until the drive trips on
-    over-speed (50 rad/s, forty times the paper's fastest motion) — friction does not save it.
+    The emulated plant with Table 1 friction under PD, sine reference, 60 ms.
+
+    The tracking error stays small below the limit; above it the velocity grows until the drive
+    trips on over-speed (50 rad/s, forty times the paper's fastest motion) — friction does not save
+    it.
     """
     assert (sampled_loop_spectral_radius(M, 5.0, kd, T) >= 1.0) == diverges
     plant = ServoPlant(M, LuGreFriction.table1())

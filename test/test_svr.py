@@ -1,6 +1,8 @@
 """
-Spline-kernel ε-SVR: kernel (12), the sparse primal against an independent dense dual (11),
-prediction paths (fast scalar, vectorised, the paper's (14)), model file.
+Spline-kernel ε-SVR.
+
+Kernel (12), the sparse primal against an independent dense dual (11), prediction paths (fast
+scalar, vectorised, the paper's (14)), model file.
 
 References are written here, not imported from the code under test: the kernel in Gunn's
 integral form and by quadrature, the static friction map of Table 1, the dense dual (11) in its
@@ -78,9 +80,11 @@ def dense_dual_reference(z, y, C=C, eps=EPS):
 
 def certificate(model, v, y, C=C, eps=EPS):
     """
-    Optimality certificate computed here: the primal (9) value of the model's function (norm
-    from its piecewise-cubic second derivative, exact integral) and the dual (11) value of its β
-    with the kernel written here.  Weak duality: primal ≥ optimum ≥ −dual for feasible β.
+    Optimality certificate computed here.
+
+    The primal (9) value of the model's function (norm from its piecewise-cubic second derivative,
+    exact integral) and the dual (11) value of its β with the kernel written here. Weak duality:
+    primal ≥ optimum ≥ −dual for feasible β.
     """
     z, F, D = model.knots_, model.knot_values_, model.knot_slopes_
     d = np.diff(z)
@@ -171,8 +175,10 @@ def _hex(a):
 
 def _solve_in_this_process():
     """
-    Child of the thread-count test (RAYON_NUM_THREADS set before clarabel was imported): the
-    reference, the trainer's sparse fit and the module's dense Clarabel fit, as exact hex floats.
+    Child of the thread-count test (RAYON_NUM_THREADS set before clarabel was imported).
+
+    The reference, the trainer's sparse fit and the module's dense Clarabel fit, as exact hex
+    floats.
     """
     before = len(os.listdir("/proc/self/task"))
     v = np.linspace(-1.2, 1.2, 300)
@@ -270,10 +276,11 @@ def test_fit_agrees_with_reference_solution(data300, sparse300, reference300):
 def test_support_vectors_on_the_tube_match_the_reference_multipliers(data300, sparse300,
                                                                      reference300):
     """
-    The interior-point fit leaves a multiplier on every sample; the samples it rests on are the
-    ones on or outside the tube.  The reference's multipliers fall from 6e-8·C to 2e-15·C: 21
-    support vectors, the smallest of them degenerate (zero multiplier on the tube's edge), so the
-    count from the residuals may miss it.
+    The interior-point fit leaves a multiplier on every sample.
+
+    The samples it rests on are the ones on or outside the tube. The reference's multipliers fall
+    from 6e-8·C to 2e-15·C: 21 support vectors, the smallest of them degenerate (zero multiplier on
+    the tube's edge), so the count from the residuals may miss it.
     """
     _, beta = reference300
     reference_count = int(np.sum(np.abs(beta) > 1e-9 * C))
@@ -383,8 +390,9 @@ def test_bad_inputs_and_unfitted():
 
 def test_predict_one_agrees_with_predict_on_a_large_model():
     """
-    The scalar path (bisection + cubic) on a 200,000-knot spline, inside and beyond the knots;
-    its speed is measured by bench/bench_svr.py, not asserted here.
+    The scalar path (bisection + cubic) on a 200,000-knot spline, inside and beyond the knots.
+
+    Its speed is measured by bench/bench_svr.py, not asserted here.
     """
     z = np.linspace(0.0, 2.4, 200_000)
     m = SplineSVR._from_dict(_synthetic_doc(z), ModelFileError)

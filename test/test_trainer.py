@@ -1,6 +1,8 @@
 """
-The trainer node as a real process: a bag of a system-1 PD run in, a model that knows the
-friction out; bad input refused with one line naming the file or topic, nothing overwritten.
+The trainer node as a real process.
+
+A bag of a system-1 PD run in, a model that knows the friction out; bad input refused with one line
+naming the file or topic, nothing overwritten.
 """
 import json
 from pathlib import Path

@@ -33,8 +33,9 @@ class JointStateSeries:
 
 def read_joint_states(bag: BagReader | Path | str, topic: str, joint: int = 0) -> JointStateSeries:
     """
-    Decode every message of `topic` (needs rclpy); BagError if the topic is absent or not a
-    JointState.
+    Decode every message of `topic` (needs rclpy).
+
+    BagError if the topic is absent or not a JointState.
     """
     if not isinstance(bag, BagReader):
         with BagReader(Path(bag)) as reader:

@@ -5,7 +5,8 @@ import re
 
 
 class TopicFilter:
-    """A topic is selected when it fully matches `include` and does not fully match `exclude`.
+    """
+    A topic is selected when it fully matches `include` and does not fully match `exclude`.
 
     Hidden topics (a name part starting with `_`, e.g. `/_action/...`) are left out unless
     `include_hidden`, as `ros2 bag record -a` does. An empty `exclude` excludes nothing. Only
