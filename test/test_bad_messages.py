@@ -51,6 +51,7 @@ class ControllerContract:
     def __init__(self):
         self.law = PDSVMController(5.0, 1.0, SineReference(1.0, 1.0, 0.0))
         self.last_answered: int | None = None
+        self.reference_origin: int | None = None     # x_d starts at the first answered state
         self.counts = dict.fromkeys(KINDS, 0)
         self.commands: dict[int, float] = {}
 
@@ -64,13 +65,14 @@ class ControllerContract:
         elif self.last_answered is not None and stamp - self.last_answered > MAX_STAMP_JUMP_NS:
             self.counts["stamp_jump"] += 1
         else:
-            sec, nanosec = divmod(stamp, 1_000_000_000)
-            torque = self.law.command(sec + nanosec * 1e-9, position[0], velocity[0]).torque
+            origin = stamp if self.reference_origin is None else min(stamp, self.reference_origin)
+            torque = self.law.command((stamp - origin) * 1e-9, position[0], velocity[0]).torque
             if not math.isfinite(torque):
                 self.counts["non_finite_torque"] += 1
                 return
             self.commands[stamp] = torque
             self.last_answered = stamp
+            self.reference_origin = origin
 
 
 FINITE = st.floats(-2.0, 2.0)

@@ -197,10 +197,13 @@ def test_replayed_state_stream_gives_a_fresh_controller_the_recorded_commands(ro
     bag = tmp_path / "loop"
     diagnostics = collect_diagnostics(ros_probe)
     run_commands = collect_with_arrival(ros_probe, JointState, "/servo/command")
-    recorder = start_recorder(ros_graph, bag, include_regex="/servo/(state|command)")
+    # the plant waits for the recorder (its start gate), so the bag holds the run from sample 0:
+    # a controller's reference starts at the first state it answers, the replay's as the run's
+    recorder = start_recorder(ros_graph, bag, include_regex="/servo/.*|/controller/.*")
     controller = ros_graph.start("controller_node", system)
     wait_recording(recorder, "/servo/command")
-    plant = ros_graph.start("plant_node", system, params={"duration": 4.0})
+    plant = ros_graph.start("plant_node", system, params={"duration": 4.0,
+                                                          "start_gate_node": "recorder_node"})
     wait_for(lambda: not plant.alive(), STARTUP + 30, what="plant to finish and exit")
     assert plant.proc.returncode == 0
     # the plant exits once its states are acknowledged (in the recorder's queue); the last
@@ -218,7 +221,7 @@ def test_replayed_state_stream_gives_a_fresh_controller_the_recorded_commands(ro
                     for _, command in reader.decoded(["/servo/command"])}
         replayed_states = reader.topics["/servo/state"].message_count
         recorded_states = [stamp_ns(state) for _, state in reader.decoded(["/servo/state"])]
-    assert len(recorded) > 300
+    assert len(recorded) > 300 and min(recorded_states) == 0
 
     commands = collect_with_arrival(ros_probe, JointState, "/servo/command")
     # half speed: the controller keeps only the newest state, so on a loaded machine a stalled

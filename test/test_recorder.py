@@ -397,7 +397,8 @@ def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, ros_probe, tmp_
     plant = ros_graph.start("plant_node", CONFIG / "system1_lugre.yaml",
                             params={"clock_mode": "realtime", "duration": 5.0,
                                     "report_file": str(report)})
-    published = wait_for(lambda: end_of_run_report(report), 120.0, what="plant's report")["published"]
+    run = wait_for(lambda: end_of_run_report(report), 120.0, what="plant's report")
+    published, origin_ms = run["published"], run["stamp_origin_ns"] // 1_000_000  # t₀, ROS clock
     wait_for(lambda: not plant.alive(), 30.0, what="plant to hand over its last samples and exit")
     # the plant waited for its samples to be acknowledged (in the recorder's queue) before it
     # exited; where the recording started is unknown, so: until the recorder has taken them all
@@ -408,7 +409,7 @@ def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, ros_probe, tmp_
         reader.verify()
         series = {topic: read_joint_states(reader, topic) for topic in ("/servo/state", "/servo/friction")}
     for topic, states in series.items():
-        samples = list((states.stamp * 1000).round().astype(int))
+        samples = list((states.stamp * 1000).round().astype(int) - origin_ms)
         first = samples[0]
         print(f"plant published {published} on {topic}, the bag holds {len(samples)} from sample {first}")
         assert samples == list(range(first, published))

@@ -25,7 +25,7 @@ class TopicFilter:
         self._prefix = namespace.rstrip("/") + "/"
 
     def __call__(self, topic: str) -> bool:
-        if not topic.startswith(self._prefix):
+        if self._prefix != "/" and not topic.startswith(self._prefix):
             return False
         if not self.include_hidden and any(part.startswith("_") for part in topic.split("/")):
             return False

@@ -53,10 +53,6 @@ def stamp_ns(stamp: Time) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-def stamp_seconds(stamp: Time) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
 def joint_state(*fields: str) -> JointState:
     """A JointState for the servo joint with one-element arrays in `fields`, reused per sample
     (only the values and the stamp change, so no lists are built in the 1 kHz path)."""

@@ -1,5 +1,10 @@
 """The PD + SVM controller (16) as a ROS 2 node: one command per state, stamped like the state.
 
+The reference x_d(t) starts at the first state the controller answers (t = a state's stamp minus
+that one's), as a ros2_control controller starts on activation: a paced plant's first state is
+sample 0, so the loop is the offline simulation; a realtime plant stamps on the ROS clock. A
+plant that stalls keeps the reference's phase; one restarted with earlier stamps restarts it.
+
 All control parameters are live. A set of new values is validated as a whole by building a new
 PDSVMController (and loading the model file if it changed); only if that succeeds is the
 controller swapped — inside the executor, so between two samples, never during one.
@@ -19,8 +24,8 @@ from sensor_msgs.msg import JointState
 from svm_friction_ros.control import COMPENSATION_INPUTS, PDSVMController
 from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, check_positive,
                                            declare_loop_parameters, describe, diagnostic_status,
-                                           joint_state, loop_publisher, loop_subscription, run_node, stamp_ns, stamp_seconds,
-                                           steady_timer, write_report)
+                                           joint_state, loop_publisher, loop_subscription, run_node,
+                                           stamp_ns, steady_timer, write_report)
 from svm_friction_ros.reference import SineReference, VelocityStaircase
 from svm_friction_ros.stability import sampled_loop_spectral_radius
 from svm_friction_ros.svr import SplineSVR
@@ -47,7 +52,7 @@ LIVE_PARAMETERS = {
     "reference.transition": (0.5, "staircase blend length [s], > 0", (0.0, 1e6)),
     "torque_limit": (math.inf, "clip |u| to this [N·m], > 0 (inf: no limit)", (0.0, math.inf)),
     "stale_state_timeout": (0.1, "report the plant as gone after this long without a state [s], > 0",
-                            (0.0, 3600.0)),
+                            (0.0, 1e6)),
     "nominal_mass": (0.0022, "plant inertia m̂ [kg·m²] for refusing gains that make the sampled loop "
                              "unstable, >= 0 (0: no check)", (0.0, 1e3)),
     "sample_period": (0.001, "the plant's sample period T [s] for that check, > 0", (0.0, 0.1)),
@@ -96,6 +101,7 @@ class ControllerNode(Node):
         self._estimate_msg = joint_state("velocity", "effort")
 
         self._last_stamp_ns: int | None = None
+        self._reference_origin_ns: int | None = None    # the stamp the reference time counts from
         self._last_state_received_ns: int | None = None
         self._stale = False
         self.bad_states = dict.fromkeys(BAD_STATE_KINDS, 0)
@@ -197,7 +203,10 @@ class ControllerNode(Node):
         if last is not None and stamp - last > self._settings.max_jump_ns:
             return self._reject_state("stamp_jump", stamp, f"{(stamp - last) * 1e-9:.3f} s after the "
                                       f"last answered state, more than max_stamp_jump")
-        out = self._settings.controller.command(stamp_seconds(msg.header.stamp), position, velocity)
+        if self._reference_origin_ns is None or stamp < self._reference_origin_ns:
+            self._reference_origin_ns = stamp
+        out = self._settings.controller.command((stamp - self._reference_origin_ns) * 1e-9,
+                                                position, velocity)
         if not math.isfinite(out.torque):
             return self._reject_state("non_finite_torque", stamp, f"the law gave {out.torque}")
         command = self._command_msg

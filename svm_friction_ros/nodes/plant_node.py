@@ -11,7 +11,9 @@ published at the interval's start, otherwise the one held from before), then pub
 state. A watchdog zeroes the torque when commands stop. Needs a realtime priority and a quiet
 machine (docs: the loop tolerates about one sample of command delay).
 
-Every message of sample k is stamped with the sample time k·T since the plant started. Whatever
+Every message of sample k is stamped t₀ + k·T: paced, t₀ = 0 (the simulated time /clock
+carries); realtime, t₀ = the ROS time at sample 0, as ROS tools expect of a wall-clock stream.
+Commands are matched to samples by their stamp, so the sample index stays recoverable. Whatever
 the loop does, the node's one thread keeps serving the executor between samples, so parameter
 services, the diagnostics timer and commands are answered; a runaway trips the drive
 (`hardware.velocity_limit`) and ends the node with one error line and exit status 1.
@@ -33,8 +35,8 @@ from svm_friction_ros.friction import friction_from_parameters
 from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, declare_loop_parameters,
                                            describe, diagnostic_status, joint_state, loop_publisher,
                                            loop_subscription,
-                                           reduce_timer_slack, run_node, sample_stamp, stamp_ns,
-                                           steady_timer, write_report)
+                                           reduce_timer_slack, run_node, stamp_ns,
+                                           steady_timer, time_msg, write_report)
 from svm_friction_ros.loop_clock import CLOCK_MODES, DeadlineClock, PacedClock
 from svm_friction_ros.plant import DEFAULT_VELOCITY_LIMIT, HardwareOptions, PlantTripped, ServoPlant
 from svm_friction_ros.topics import CLOCK, COMMAND, DIAGNOSTICS, FRICTION, LOOP_TOPICS, STATE
@@ -165,6 +167,7 @@ class PlantNode(Node):
         self._publish_ns = [0] * PUBLISH_TIME_RING
         self._watchdog_tripped = False
         self._start_ns = 0
+        self._stamp_origin_ns = 0
         self._window_start_ns = time.monotonic_ns()
         self._running = True
         self._started = False
@@ -196,14 +199,21 @@ class PlantNode(Node):
             self.get_logger().info(f"paced: controller connected, starting at real-time factor "
                                    f"{self._pace.real_time_factor:g}")
             self._pace.start(0, self._start_ns)
-        elif self._realtime_loop == "ros_timer":
+        else:
+            self._start_realtime()
+        self._publish_sample(0.0)
+
+    def _start_realtime(self) -> None:
+        """Stamps from the ROS time now (a whole number of periods), then the sample clock."""
+        period = self._period_ns
+        self._stamp_origin_ns = self.get_clock().now().nanoseconds // period * period
+        if self._realtime_loop == "ros_timer":
             self._last_tick_ns = self._start_ns
-            self._timer = steady_timer(self, self._period_ns * 1e-9, self._timer_tick)
+            self._timer = steady_timer(self, period * 1e-9, self._timer_tick)
         else:
             reduce_timer_slack()
             self._previous_ns = self._start_ns
             self._deadline.start(self._start_ns)
-        self._publish_sample(0.0)
 
     def _start_gate_open(self) -> bool:
         """True once a node named `start_gate_node` (or `<start_gate_node>_…`, as the recorder's
@@ -331,7 +341,7 @@ class PlantNode(Node):
     def _publish_sample(self, applied_torque: float) -> None:
         """State first (the controller waits for it), then the friction truth, then /clock."""
         plant = self._plant
-        stamp = sample_stamp(plant.sample_index, self._period_ns)
+        stamp = time_msg(self._stamp_origin_ns + plant.sample_index * self._period_ns)
         position, velocity = plant.measure()
         msg = self._state_msg
         msg.header.stamp = stamp
@@ -353,7 +363,7 @@ class PlantNode(Node):
 
     def _on_command(self, msg: JointState) -> None:
         received_ns = time.monotonic_ns()
-        index = stamp_ns(msg.header.stamp) // self._period_ns
+        index = (stamp_ns(msg.header.stamp) - self._stamp_origin_ns) // self._period_ns
         torque = msg.effort[0] if len(msg.effort) == 1 else math.nan
         if not math.isfinite(torque):
             self.stats.count("bad_commands")
@@ -531,6 +541,7 @@ class PlantNode(Node):
                       real_time_factor_target=self._pace.real_time_factor,
                       paced_restarts=self._pace.restarts,
                       samples_integrated=self._plant.sample_index,
+                      stamp_origin_ns=self._stamp_origin_ns,
                       position=self._plant.position, velocity=self._plant.velocity)
         write_report(self.options.report_file, report)
 
