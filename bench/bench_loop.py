@@ -101,13 +101,12 @@ def run_variant(name: str, parameters: dict, duration: float, clock_mode: str, e
     plant_extra = {"clock_mode": clock_mode, "duration": duration}
     if clock_mode == "paced":
         plant_extra["real_time_factor"] = 0.0
-    controller_extra = {"use_sim_time": "true"} if clock_mode == "paced" else {}
     try:
         if record:
             runs["recorder_node"] = NodeRun("recorder_node", [
                 node_executable("recorder_node"), "--ros-args", "-p", f"output:={folder / 'bag'}"], env, folder)
             plant_extra["start_gate_node"] = "recorder_node"
-        for node, extra in (("controller_node", controller_extra), ("plant_node", plant_extra)):
+        for node, extra in (("controller_node", {}), ("plant_node", plant_extra)):
             runs[node] = NodeRun(node, [node_executable(node),
                                         *node_arguments(node, parameters, folder / f"{node}.json", extra)],
                                  env, folder)

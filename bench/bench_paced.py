@@ -7,7 +7,7 @@ Three parts, in one invocation, so that every figure sees the same machine:
    reliable and best effort, at normal scheduling (and reliable at SCHED_FIFO 50): round trips/s.
 2. **The paced loop** — the real console scripts `plant_node` and `controller_node` with
    `--ros-args --params-file config/system1_lugre.yaml` plus overrides (clock_mode paced,
-   duration, real_time_factor, realtime_priority, report_file; the controller on sim time), as
+   duration, real_time_factor, realtime_priority, report_file), as
    the main command starts them, at real_time_factor 1 and 0 (as fast as the loop answers), at
    normal scheduling and at realtime_priority 50 (SCHED_FIFO; the scheduling policy of both
    processes is read back while they run, so a refusal shows), with and without `recorder_node`
@@ -196,8 +196,6 @@ def paced_arguments(node: str, settings: dict, report: Path, duration: float) ->
                       real_time_factor=repr(settings["rtf"]))
         if settings["record"]:
             values["start_gate_node"] = "recorder_node"
-    else:
-        values["use_sim_time"] = "true"
     return ["--ros-args", "--params-file", str(config_file(1)),
             *[arg for name, value in values.items() for arg in ("-p", f"{name}:={value}")]]
 
@@ -211,7 +209,8 @@ def run_paced(settings: dict, duration: float, env: dict, folder: Path) -> dict:
     try:
         if settings["record"]:
             runs["recorder_node"] = Child("recorder_node", [
-                node_executable("recorder_node"), "--ros-args", "-p", f"output:={folder / 'bag'}"],
+                node_executable("recorder_node"), "--ros-args", "-p", f"output:={folder / 'bag'}",
+                "-p", f"realtime_priority:={max(settings['priority'] - 1, 0)}"],
                 env, folder)
         for node in ("controller_node", "plant_node"):
             runs[node] = Child(node, [node_executable(node),

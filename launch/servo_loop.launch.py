@@ -8,10 +8,10 @@ Each node gets its section of the system's parameter file from this package's sh
 (config/system1_lugre.yaml for system:=1, config/system2_stribeck.yaml for system:=2, the same
 files `ros2 run ... --ros-args --params-file` takes), with the launch arguments on top, handed
 to launch_ros as one dictionary per node. With namespace:=<ns> the whole loop, its topics and
-the recorder's bag move into <ns>; the controller then follows <ns>/clock, its loop's.
+the recorder's bag move into <ns> (a controller given use_sim_time follows <ns>/clock, its loop's).
 
-The same graph as the project's own `svm_friction_demo` (svm_friction_ros/launch.py): a paced
-controller uses sim time (the plant publishes /clock), a realtime loop runs at SCHED_FIFO
+The same graph as the project's own `svm_friction_demo` (svm_friction_ros/launch.py): a realtime
+loop runs at SCHED_FIFO
 priority 50 (refused with a warning where the user may not), and a recording plant starts
 sample 0 only once the recorder subscribes, so the bag holds the run from its start. The
 package's Fast DDS discovery profile is used unless FASTRTPS_DEFAULT_PROFILES_FILE is set.
@@ -65,8 +65,6 @@ def loop_nodes(context):
         plant["start_gate_node"] = "recorder_node"  # sample 0 only once the recorder subscribes
     controller = node_section(config, "controller_node")
     controller["realtime_priority"] = priority
-    if paced:
-        controller["use_sim_time"] = True
     if arg["model"]:
         controller.update(compensation="svm", model_path=os.path.abspath(arg["model"]))
 
@@ -77,7 +75,9 @@ def loop_nodes(context):
                   namespace=namespace, parameters=[controller], remappings=[("/clock", "clock")],
                   output="screen")]
     if record:
-        recorder = {"output": os.path.abspath(arg["bag"])} if arg["bag"] else {}
+        recorder = {"realtime_priority": max(priority - 1, 0)}   # below the loop, above the rest
+        if arg["bag"]:
+            recorder["output"] = os.path.abspath(arg["bag"])
         nodes.insert(0, Node(package=PACKAGE, executable="recorder_node", name="recorder_node",
                              namespace=namespace, parameters=[recorder], output="screen"))
     return nodes

@@ -150,20 +150,26 @@ def parse_arguments(argv=None) -> argparse.Namespace:
     return args
 
 
+def loop_priority(args) -> int:
+    """A paced loop has no deadline to miss, and flat out (factor 0) a FIFO priority would
+    starve the recorder (measured: a third of the samples missing from the bag)."""
+    return args.realtime_priority if args.clock_mode == "realtime" else 0
+
+
+def recorder_priority(args) -> int:
+    """One below the loop's, so the loop preempts it but nothing else starves it."""
+    return max(loop_priority(args) - 1, 0)
+
+
 def node_parameters(args, node: str, report: Path) -> list[str]:
     """The `-p name:=value` overrides on top of the system's parameter file."""
-    # a paced loop has no deadline to miss, and flat out (factor 0) a FIFO priority would starve
-    # the recorder (measured: a third of the samples missing from the bag)
-    priority = args.realtime_priority if args.clock_mode == "realtime" else 0
-    values = {"report_file": str(report), "realtime_priority": str(priority)}
+    values = {"report_file": str(report), "realtime_priority": str(loop_priority(args))}
     if node == "plant_node":
         values.update({"clock_mode": args.clock_mode, "duration": repr(args.duration),
                        "real_time_factor": repr(args.real_time_factor)})
         if args.record:
             values["start_gate_node"] = "recorder_node"  # the bag then holds the run from sample 0
     else:
-        if args.clock_mode == "paced":
-            values["use_sim_time"] = "true"
         if args.model is not None:
             values.update({"compensation": "svm", "model_path": str(args.model.resolve())})
         if args.compensation_input:
@@ -198,7 +204,8 @@ def run(args) -> dict:
                 raise SystemExit(f"{name} is not installed (pip install -e . or colcon build)")
             ros_args = ["--ros-args", "--params-file", str(params_file)]
             if name == "recorder_node":
-                ros_args += ["-p", f"output:={out / 'bag'}"]
+                ros_args += ["-p", f"output:={out / 'bag'}",
+                             "-p", f"realtime_priority:={recorder_priority(args)}"]
             else:
                 ros_args += node_parameters(args, name, reports[name])
             runs[name] = NodeRun(name, [executable, *ros_args], env, out)

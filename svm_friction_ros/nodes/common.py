@@ -94,6 +94,18 @@ def loop_subscription(node, msg_type, topic: str, callback):
                                     qos_overriding_options=QOS_OVERRIDES)
 
 
+def publish_if_read(publisher, msg: JointState, stamp: Time, **values: float) -> None:
+    """Fill a reused one-joint message (field=value) and publish it, only while a reader is
+    matched: a publish without one still costs ~17 µs, and the analysis topics are off the loop's
+    critical path (bench/bench_paced.py). A reader that joins later gets the samples from then on,
+    as it would anyway."""
+    if publisher.get_subscription_count():
+        msg.header.stamp = stamp
+        for field, value in values.items():
+            getattr(msg, field)[0] = value
+        publisher.publish(msg)
+
+
 def make_executor(kind: str):
     """The C++ EventsExecutor (no wait-set rebuild per callback) or rclpy's default one."""
     if kind == "events":

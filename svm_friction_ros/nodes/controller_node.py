@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState
 from svm_friction_ros.control import COMPENSATION_INPUTS, PDSVMController
 from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, check_positive,
                                            declare_loop_parameters, describe, diagnostic_status,
-                                           joint_state, loop_publisher, loop_subscription, run_node,
+                                           joint_state, loop_publisher, loop_subscription, publish_if_read, run_node,
                                            stamp_ns, steady_timer, write_report)
 from svm_friction_ros.reference import SineReference, VelocityStaircase
 from svm_friction_ros.stability import sampled_loop_spectral_radius
@@ -225,19 +225,14 @@ class ControllerNode(Node):
             self.get_logger().info("state is back, control resumed")
 
     def _publish_analysis(self, stamp, out) -> None:
-        """What the analysis needs, after the command so it does not delay the loop."""
-        reference, error, estimate = self._reference_msg, self._error_msg, self._estimate_msg
-        reference.header.stamp = error.header.stamp = estimate.header.stamp = stamp
-        reference.position[0] = out.reference_position
-        reference.velocity[0] = out.reference_velocity
-        reference.effort[0] = out.reference_acceleration
-        error.position[0] = out.position_error
-        error.velocity[0] = out.velocity_error
-        estimate.velocity[0] = out.compensation_velocity
-        estimate.effort[0] = out.friction_estimate
-        self._reference_pub.publish(reference)
-        self._error_pub.publish(error)
-        self._estimate_pub.publish(estimate)
+        """What the analysis needs, after the command so it does not delay the loop, and each
+        topic only while something subscribes to it."""
+        publish_if_read(self._reference_pub, self._reference_msg, stamp, position=out.reference_position,
+                        velocity=out.reference_velocity, effort=out.reference_acceleration)
+        publish_if_read(self._error_pub, self._error_msg, stamp, position=out.position_error,
+                        velocity=out.velocity_error)
+        publish_if_read(self._estimate_pub, self._estimate_msg, stamp, velocity=out.compensation_velocity,
+                        effort=out.friction_estimate)
 
     def _reject_state(self, kind: str, stamp: int, detail: str) -> None:
         self.bad_states[kind] += 1

@@ -34,7 +34,7 @@ from sensor_msgs.msg import JointState
 from svm_friction_ros.friction import friction_from_parameters
 from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, declare_loop_parameters,
                                            describe, diagnostic_status, joint_state, loop_publisher,
-                                           loop_subscription,
+                                           loop_subscription, publish_if_read,
                                            reduce_timer_slack, run_node, stamp_ns,
                                            steady_timer, time_msg, write_report)
 from svm_friction_ros.loop_clock import CLOCK_MODES, DeadlineClock, PacedClock
@@ -339,7 +339,8 @@ class PlantNode(Node):
     # --- one sample ---------------------------------------------------------------------------
 
     def _publish_sample(self, applied_torque: float) -> None:
-        """State first (the controller waits for it), then the friction truth, then /clock."""
+        """State first (the controller waits for it), then the friction truth and the clock,
+        each only while something subscribes to it (they are off the loop's critical path)."""
         plant = self._plant
         stamp = time_msg(self._stamp_origin_ns + plant.sample_index * self._period_ns)
         position, velocity = plant.measure()
@@ -350,12 +351,9 @@ class PlantNode(Node):
         msg.effort[0] = applied_torque
         self._publish_ns[plant.sample_index % PUBLISH_TIME_RING] = time.monotonic_ns()
         self._state_pub.publish(msg)
-        friction = self._friction_msg
-        friction.header.stamp = stamp
-        friction.velocity[0] = plant.velocity
-        friction.effort[0] = plant.friction_force
-        self._friction_pub.publish(friction)
-        if self._clock_pub is not None:
+        publish_if_read(self._friction_pub, self._friction_msg, stamp, velocity=plant.velocity,
+                        effort=plant.friction_force)
+        if self._clock_pub is not None and self._clock_pub.get_subscription_count():
             self._clock_pub.publish(Clock(clock=stamp))
         self.stats.published += 1
         if self._last_sample is not None and plant.sample_index >= self._last_sample:

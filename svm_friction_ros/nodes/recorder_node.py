@@ -30,8 +30,8 @@ from rclpy.node import Node
 from svm_friction_ros.bag import DEFAULT_CHUNK_SIZE, BagWriteError, BagWriter, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import message_class, qos_to_record, subscription_qos
 from svm_friction_ros.bag.writer import COMPRESSIONS
-from svm_friction_ros.nodes.common import (create_or_report, declare_all, describe,
-                                            init_stoppable, steady_timer)
+from svm_friction_ros.nodes.common import (apply_scheduling_or_warn, create_or_report, declare_all,
+                                            describe, init_stoppable, steady_timer)
 
 
 class RecorderConfigError(ValueError):
@@ -56,9 +56,10 @@ class RecorderNode(Node):
         self._declare_parameters()
         p = {name: self.get_parameter(name).value for name in (
             "output", "overwrite", "include_regex", "exclude_regex", "include_hidden_topics",
-            "all_namespaces", "chunk_size", "compression", "queue_depth", "discovery_period", "poll_period",
+            "all_namespaces", "realtime_priority", "chunk_size", "compression", "queue_depth", "discovery_period", "poll_period",
             "report_period")}
         self._queue_depth = p["queue_depth"]
+        apply_scheduling_or_warn(self, -1, p["realtime_priority"])
         self._namespace = "/" if p["all_namespaces"] else self.get_namespace()
         try:
             self._filter = TopicFilter(p["include_regex"], p["exclude_regex"],
@@ -101,6 +102,11 @@ class RecorderNode(Node):
             ("all_namespaces", False, describe("record the topics of every namespace, not only "
                                                "those under the node's own (in / that is all)",
                                                read_only=True)),
+            ("realtime_priority", 0, describe(
+                "SCHED_FIFO priority (0: normal scheduling); beside a loop at a realtime "
+                "priority, one below it, or the loop starves the recorder and its publishers' "
+                "histories overflow (bench/bench_paced.py)", low=0, high=99, integer=True,
+                read_only=True)),
             ("chunk_size", DEFAULT_CHUNK_SIZE, describe(
                 "uncompressed bytes per MCAP chunk: what a SIGKILL can lose at most",
                 low=1024, high=64 * 1024 * 1024, integer=True, read_only=True)),
