@@ -1,5 +1,7 @@
 """
-ament_python package: `colcon build` installs the nodes to lib/svm_friction_ros for `ros2 run`.
+ament_python package.
+
+`colcon build` installs the nodes to lib/svm_friction_ros for `ros2 run`.
 """
 from glob import glob
 

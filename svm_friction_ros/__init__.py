@@ -1,3 +1,5 @@
 """
-PD + SVM friction compensation (Zheng, Su, Mueller) on an emulated servo: ROS-free core, thin rclpy nodes.
+PD + SVM friction compensation (Zheng, Su, Mueller) on an emulated servo.
+
+ROS-free core, thin rclpy nodes.
 """

@@ -9,23 +9,27 @@ arrival time: a bag recorded in real time gives the same table as one recorded p
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
+import sys
 
 import numpy as np
 
 from .bag.joint_states import read_joint_states
 from .bag.reader import BagError, BagReader
-from .metrics import (DEFAULT_WINDOW, compute_metrics, metrics_markdown, write_metrics_csv,
+from .metrics import (compute_metrics, DEFAULT_WINDOW, metrics_markdown, write_metrics_csv,
                       write_metrics_markdown)
 from .plots import plot_error_comparison, plot_friction, plot_torque, plot_tracking
 from .simulation import Trajectory
-from .topics import (COMMAND, ERROR, ESTIMATE, FRICTION, LOOP_TOPICS, REFERENCE, STATE,
-                     in_namespace, loop_namespaces)
+from .topics import (COMMAND, ERROR, ESTIMATE, FRICTION, in_namespace, loop_namespaces,
+                     LOOP_TOPICS, REFERENCE, STATE)
 
 
 def loop_namespace(bag: BagReader, namespace: str | None = None) -> str:
-    """The namespace of the loop a bag holds: `namespace` if given, else the only one there."""
+    """
+    Return the namespace of the loop a bag holds.
+
+    `namespace` if given, else the only one there.
+    """
     if namespace is not None:
         bag.require_topics(*(in_namespace(t, namespace) for t in LOOP_TOPICS))
         return namespace
@@ -39,9 +43,10 @@ def loop_namespace(bag: BagReader, namespace: str | None = None) -> str:
 
 
 def trajectory_from_bag(path, namespace: str | None = None) -> Trajectory:
-    """The run of a bag (of its one loop, or of the loop in `namespace`) as a Trajectory, one row
-    per sample stamp that every topic has.
+    """
+    Return the run of a bag as a Trajectory, one row per sample stamp that every topic has.
 
+    The run of its one loop, or of the loop in `namespace`.
     The state of sample k carries the torque applied over the sample that ended at k, so the
     applied torque of row k is taken from the state of sample k+1. The plant does not publish its
     true position; the measured one stands in (identical with ideal sensors).

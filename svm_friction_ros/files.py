@@ -6,8 +6,10 @@ from pathlib import Path
 
 def ensure_writable(path) -> None:
     """
-    Create the folder of `path` and prove a file can be written there, so a bad output path is
-    refused before the work (a fit, a run) instead of after it. Raises OSError.
+    Create the folder of `path` and prove a file can be written there.
+
+    So a bad output path is refused before the work (a fit, a run) instead of after it. Raises
+    OSError.
     """
     target = Path(path)
     if target.is_dir():

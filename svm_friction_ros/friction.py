@@ -34,7 +34,7 @@ _CONTINUATION_EXPONENT_CAP = 30.0
 
 
 def _checked(name: str, value, minimum: float, strict: bool) -> float:
-    """A finite float ≥ minimum (> minimum if strict); bools are refused as numbers."""
+    """Return a finite float ≥ minimum (> minimum if strict); bools are refused as numbers."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name} must be a number, got {value!r}")
     value = float(value)
@@ -52,7 +52,11 @@ def _by_direction(positive: np.ndarray, pair: tuple[float, float]) -> np.ndarray
 
 
 def _flat_parameters(law) -> dict[str, float]:
-    """A law's parameters as flat names: scalars as they are, pairs as ``<name>_pos/_neg``."""
+    """
+    Return a law's parameters as flat names.
+
+    Scalars as they are, pairs as ``<name>_pos/_neg``.
+    """
     flat = {name: getattr(law, name) for name in law.SCALAR_PARAMETERS}
     for name in law.DIRECTIONAL_PARAMETERS:
         flat[f"{name}_pos"], flat[f"{name}_neg"] = getattr(law, name)
@@ -61,7 +65,7 @@ def _flat_parameters(law) -> dict[str, float]:
 
 def _directional(name: str, value: Directional, minimum: float,
                  strict: bool) -> tuple[float, float]:
-    """A (ẋ > 0, ẋ < 0) pair; a single number means the same value in both directions."""
+    """Return a (ẋ > 0, ẋ < 0) pair; a single number means the same value in both directions."""
     if isinstance(value, (list, tuple, np.ndarray)):
         if len(value) != 2:
             raise ValueError(f"{name} must be a number or a (positive, negative) pair, got "
@@ -113,7 +117,8 @@ class LuGreFriction:
         ratio = velocity / self.alpha2[side]
         h = self.alpha0[side] + self.alpha1[side] * math.exp(-ratio * ratio)
         bristle_rate = velocity - self.sigma0 * abs(velocity) * deflection / h
-        force = self.sigma0 * deflection + self.sigma1 * bristle_rate + self.sigma2[side] * velocity
+        force = (self.sigma0 * deflection + self.sigma1 * bristle_rate + self.sigma2[side]
+                 * velocity)
         return force, bristle_rate
 
     def static_map(self, velocity) -> np.ndarray:
@@ -170,8 +175,9 @@ class StribeckFriction:
 
     def slip_force(self, velocity: float, direction: float) -> float:
         """
-        Slip friction on the branch of ``direction`` (+1.0 or −1.0), continued smoothly past
-        v = 0 (equal to (30)-(32) wherever sgn(v) = direction).
+        Slip friction on the branch of ``direction`` (+1.0 or −1.0).
+
+        Continued smoothly past v = 0 (equal to (30)-(32) wherever sgn(v) = direction).
         """
         side = 0 if direction > 0.0 else 1
         exponent = min(-direction * velocity / self.vs[side], _CONTINUATION_EXPONENT_CAP)
@@ -199,8 +205,10 @@ _PRESETS = {
 
 def friction_from_parameters(system: str, overrides: dict | None = None):
     """
-    A friction law from a preset ("lugre" = Table 1 directional, "lugre_nominal" = Table 1
-    nominal column, "stribeck" = Table 2) with some flat parameters overridden.
+    Return a friction law from a preset with some flat parameters overridden.
+
+    The presets: "lugre" = Table 1 directional, "lugre_nominal" = Table 1 nominal column,
+    "stribeck" = Table 2.
 
     Unknown names and invalid values raise ValueError naming the parameter.
     """

@@ -6,9 +6,9 @@ Three sources, for three kinds of log:
 - ``pairs_from_friction`` — the emulator's true friction topic (the paper trains on the model's
   friction, (8)); exact, but only an emulator has it.
 - ``pairs_from_dynamics`` — real hardware: the friction averaged over each sample follows from (1),
-  ``f̄_k = u_k − m̂·(v_k − v_{k−1})/T``, with the torque ``u_k`` held over that sample and a guessed
-  inertia ``m̂``; both series are then smoothed with the same Savitzky–Golay filter, i.e. a
-  filtered differentiation of the velocity.
+  ``f̄_k = u_k − m̂·(v_k − v_{k−1})/T``, with the torque ``u_k`` held over that sample and a
+  guessed inertia ``m̂``; both series are then smoothed with the same Savitzky–Golay filter,
+  i.e. a filtered differentiation of the velocity.
 - ``pairs_from_staircase`` — the identification reference: at steady constant speed the PD loop
   settles with ``u = f(v)``, so each plateau's mean torque against its mean velocity is a pair.
 

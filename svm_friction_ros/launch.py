@@ -1,4 +1,5 @@
-"""The main command: the emulated servo loop as separate node processes, then a summary.
+"""
+The main command: the emulated servo loop as separate node processes, then a summary.
 
 Plain process management, so that it runs without the `ros2` command line too (with it,
 `ros2 launch svm_friction_ros servo_loop.launch.py` starts the same graph): it starts the plant
@@ -18,28 +19,29 @@ import argparse
 import json
 import math
 import os
+from pathlib import Path
 import shutil
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 from .loop_clock import CLOCK_MODES
 
 CONFIG_FILES = {1: "system1_lugre.yaml", 2: "system2_stribeck.yaml"}
 DISCOVERY_PROFILE = "fastdds_discovery.xml"
-FASTDDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"   # the name Fast DDS 2.14 (Jazzy) reads
+# the name Fast DDS 2.14 (Jazzy) reads
+FASTDDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 STOP_ESCALATION = ((signal.SIGINT, 10.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0))
 
 
 def config_file(system: int) -> Path:
-    """The system's parameter file."""
+    """Return the system's parameter file."""
     return package_config(CONFIG_FILES[system])
 
 
 def package_config(name: str) -> Path:
-    """A file of config/: from the source tree, or from an installed share folder."""
+    """Return a file of config/: from the source tree, or from an installed share folder."""
     source = Path(__file__).resolve().parent.parent / "config" / name
     if source.exists():
         return source
@@ -48,8 +50,12 @@ def package_config(name: str) -> Path:
 
 
 def node_section(config: dict, node: str) -> dict:
-    """The `ros__parameters` of `node` in a parameter file's content: under `/**/<node>` (any
-    namespace, as the package's files write it) or under the bare node name."""
+    """
+    Return the `ros__parameters` of `node` in a parameter file's content.
+
+    Under `/**/<node>` (any namespace, as the package's files write it) or under the bare node
+    name.
+    """
     for key in (f"/**/{node}", node, f"/{node}"):
         if key in config:
             return dict(config[key].get("ros__parameters", {}))
@@ -57,7 +63,7 @@ def node_section(config: dict, node: str) -> dict:
 
 
 def node_executable(name: str) -> str | None:
-    """A node's console script: beside this Python first (a venv), then on PATH."""
+    """Return a node's console script: beside this Python first (a venv), then on PATH."""
     beside = Path(sys.executable).parent / name
     return str(beside) if beside.exists() else shutil.which(name)
 
@@ -75,10 +81,15 @@ def ros_environment(domain_id: int, discovery: str) -> dict:
 
 
 def sourced_environment(env: dict, *setup_scripts: Path) -> dict:
-    """`env` after bash has sourced each of `setup_scripts` (a colcon install's or the ros2 command
-    line's setup.bash), read back from the shell, so that nothing the scripts set is guessed."""
+    """
+    Return `env` after bash has sourced each of `setup_scripts`.
+
+    `setup_scripts` are a colcon install's or the ros2 command line's setup.bash; the environment
+    is read back from the shell, so that nothing the scripts set is guessed.
+    """
     sources = "; ".join(f'source "${i + 1}"' for i in range(len(setup_scripts)))
-    dump = subprocess.run(["bash", "-c", f"set -e; {sources}; env -0", "source", *map(str, setup_scripts)],
+    dump = subprocess.run(["bash", "-c", f"set -e; {sources}; env -0", "source",
+                           *map(str, setup_scripts)],
                           env=env, capture_output=True, timeout=60, check=True).stdout
     return dict(item.split("=", 1) for item in dump.decode().split("\0") if "=" in item)
 
@@ -151,8 +162,12 @@ def parse_arguments(argv=None) -> argparse.Namespace:
 
 
 def loop_priority(args) -> int:
-    """A paced loop has no deadline to miss, and flat out (factor 0) a FIFO priority would
-    starve the recorder (measured: a third of the samples missing from the bag)."""
+    """
+    Return the loop's realtime priority: the given one in realtime mode, else 0.
+
+    A paced loop has no deadline to miss, and flat out (factor 0) a FIFO priority would starve the
+    recorder (measured: a third of the samples missing from the bag).
+    """
     return args.realtime_priority if args.clock_mode == "realtime" else 0
 
 
@@ -162,7 +177,7 @@ def recorder_priority(args) -> int:
 
 
 def node_parameters(args, node: str, report: Path) -> list[str]:
-    """The `-p name:=value` overrides on top of the system's parameter file."""
+    """Return the `-p name:=value` overrides on top of the system's parameter file."""
     values = {"report_file": str(report), "realtime_priority": str(loop_priority(args))}
     if node == "plant_node":
         values.update({"clock_mode": args.clock_mode, "duration": repr(args.duration),
@@ -211,7 +226,8 @@ def run(args) -> dict:
             runs[name] = NodeRun(name, [executable, *ros_args], env, out)
         plant = runs["plant_node"]
         # a paced loop runs slower than real time on a loaded machine; allow a generous margin
-        deadline = time.monotonic() + args.duration * (10 if args.clock_mode == "paced" else 1) + 30
+        deadline = (time.monotonic() + args.duration * (10 if args.clock_mode == "paced" else 1)
+                    + 30)
         while plant.alive() and time.monotonic() < deadline:
             for run_ in runs.values():
                 if run_ is not plant and not run_.alive():
@@ -248,7 +264,8 @@ def print_summary(summary: dict) -> None:
     row("achieved rate", plant.get("achieved_rate_hz", math.nan), "samples/s")
     if summary["clock_mode"] == "realtime":
         row("fresh-command fraction", plant.get("fresh_command_fraction", math.nan))
-        for key, label in (("period_jitter", "period jitter"), ("round_trip", "state→command round trip")):
+        for key, label in (("period_jitter", "period jitter"),
+                           ("round_trip", "state→command round trip")):
             row(f"{label} p50 / p99 / max", "{:.0f} / {:.0f} / {:.0f}".format(
                 plant.get(f"{key}_p50_us", math.nan), plant.get(f"{key}_p99_us", math.nan),
                 plant.get(f"{key}_max_us", math.nan)), "µs")
@@ -259,11 +276,13 @@ def print_summary(summary: dict) -> None:
             plant.get("real_time_factor", math.nan), summary.get("real_time_factor", math.nan)))
         row("time waiting for commands", 100 * plant.get("command_wait_fraction", math.nan), "%")
         row("state→command round trip p50 / p99", "{:.0f} / {:.0f}".format(
-            plant.get("round_trip_p50_us", math.nan), plant.get("round_trip_p99_us", math.nan)), "µs")
+            plant.get("round_trip_p50_us", math.nan), plant.get("round_trip_p99_us", math.nan)),
+            "µs")
         row("command timeouts (zero torque)", plant.get("command_timeouts", 0))
     row("bad commands", plant.get("bad_commands", 0))
-    row("CPU plant / controller", "{:.0f} % / {:.0f} %".format(plant.get("cpu_percent", math.nan),
-                                                             controller.get("cpu_percent", math.nan)))
+    row("CPU plant / controller",
+        "{:.0f} % / {:.0f} %".format(plant.get("cpu_percent", math.nan),
+                                     controller.get("cpu_percent", math.nan)))
     for warning in loop_warnings(summary):
         print(f"warning: {warning}")
 
@@ -274,7 +293,11 @@ MAX_WATCHDOG_FRACTION = 0.01
 
 
 def loop_warnings(summary: dict) -> list[str]:
-    """What in a realtime run's figures makes its tracking errors not the controller's own."""
+    """
+    Return what in a realtime run's figures spoils its tracking errors.
+
+    That is, what makes them not the controller's own.
+    """
     plant = summary.get("plant_node", {})
     samples = plant.get("samples_integrated", 0)
     if summary["clock_mode"] != "realtime" or not samples:
@@ -282,9 +305,9 @@ def loop_warnings(summary: dict) -> list[str]:
     warnings = []
     fresh = plant.get("fresh_command_fraction", math.nan)
     if fresh < MIN_FRESH_FRACTION:
-        warnings.append(f"only {fresh:.1%} of the samples had a fresh command: the machine ran the "
-                        "loop late, and the paper's loop (a 2.2 ms velocity time constant) may "
-                        "diverge; --clock-mode paced is the deterministic alternative")
+        warnings.append(f"only {fresh:.1%} of the samples had a fresh command: the machine ran "
+                        "the loop late, and the paper's loop (a 2.2 ms velocity time constant) "
+                        "may diverge; --clock-mode paced is the deterministic alternative")
     zeroed = plant.get("watchdog_samples", 0) / samples
     if zeroed > MAX_WATCHDOG_FRACTION:
         warnings.append(f"{zeroed:.1%} of the samples ran under the watchdog's zero torque")

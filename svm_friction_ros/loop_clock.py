@@ -36,7 +36,7 @@ class PacedClock:
         self._anchor_index, self._anchor_ns = index, now_ns
 
     def set_real_time_factor(self, real_time_factor: float, index: int, now_ns: int) -> None:
-        """A new factor applies from sample `index`, published at `now_ns`."""
+        """Apply a new factor from sample `index`, published at `now_ns`."""
         self.real_time_factor = real_time_factor
         self.start(index, now_ns)
 
@@ -82,7 +82,7 @@ class DeadlineClock:
 
     def advance(self, finished_ns: int) -> bool:
         """
-        The sample due at next_ns finished at `finished_ns`: set the next deadline.
+        Record that the sample due at next_ns finished at `finished_ns`: set the next deadline.
 
         True when a whole period was missed.
         """

@@ -54,7 +54,7 @@ def _formatted(row: RunMetrics) -> list[str]:
 
 def metrics_markdown(rows: Sequence[RunMetrics],
                      window: tuple[float, float] = DEFAULT_WINDOW) -> str:
-    """A GitHub markdown table, one line per run, the window in the caption line."""
+    """Return a GitHub markdown table, one line per run, the window in the caption line."""
     lines = [f"Window t ∈ [{window[0]:g}, {window[1]:g}] s.", "",
              "| " + " | ".join(title.replace("|", "\\|") for title in COLUMN_TITLES) + " |",
              "|" + "|".join(["---"] + ["---:"] * (len(COLUMN_TITLES) - 1)) + "|"]

@@ -47,7 +47,7 @@ class PlantTripped(RuntimeError):
 
 
 def _is_real(value) -> bool:
-    """A plain int or float (numpy floats included), not a bool."""
+    """Return a plain int or float (numpy floats included), not a bool."""
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
@@ -135,8 +135,10 @@ def _dormand_prince_step(friction_rates, torque, inverse_mass, x, v, z, a1, r1, 
 
 class _AdaptiveIntegrator:
     """
-    Error-controlled Dormand–Prince 5(4) over one sample, with an optional stop where the
-    velocity leaves a given direction. The step size is carried from sample to sample.
+    Error-controlled Dormand–Prince 5(4) over one sample.
+
+    With an optional stop where the velocity leaves a given direction. The step size is carried
+    from sample to sample.
     """
 
     def __init__(self, mass: float, tolerance: float, deflection_weight: float):
@@ -189,8 +191,10 @@ class _AdaptiveIntegrator:
 
     def _locate_zero_velocity(self, friction_rates, torque, x, v, z, a1, r1, step, v_end):
         """
-        The fraction θ of an accepted step where the step's own velocity v(θ·step) is 0, and
-        x, z there. v(θ) is smooth because the friction branch is continued past zero.
+        Return the fraction θ of an accepted step where its velocity is 0, and x, z there.
+
+        The velocity is the step's own v(θ·step). v(θ) is smooth because the friction branch is
+        continued past zero.
         """
         def state_after(fraction):
             return _dormand_prince_step(friction_rates, torque, self.inverse_mass,
@@ -312,7 +316,9 @@ class ServoPlant:
     @property
     def friction_force(self) -> float:
         """
-        True friction at the current sample (in a stick phase: the reaction to the held torque).
+        Return the true friction at the current sample.
+
+        In a stick phase: the reaction to the held torque.
         """
         return self._dynamics.force
 
@@ -320,8 +326,8 @@ class ServoPlant:
         """
         Hold ``torque`` (saturated to ±torque_limit) over one sample; returns the applied torque.
 
-        Raises PlantTripped (position and velocity stay at the sample start) when the integration cannot
-        finish the sample or |ẋ| ends above ``hardware.velocity_limit``.
+        Raises PlantTripped (position and velocity stay at the sample start) when the integration
+        cannot finish the sample or |ẋ| ends above ``hardware.velocity_limit``.
         """
         torque = float(torque)
         if not math.isfinite(torque):
@@ -345,7 +351,11 @@ class ServoPlant:
         return self._measurement
 
     def _sense(self) -> tuple[float, float]:
-        """The sensor readings of the current sample (drawn once, so measure() is repeatable)."""
+        """
+        Return the sensor readings of the current sample.
+
+        Drawn once, so measure() is repeatable.
+        """
         hardware = self.hardware
         position = self._position
         if hardware.encoder_resolution:

@@ -59,7 +59,11 @@ def plot_torque(trajectory, title: str, path) -> Path:
 
 
 def plot_friction(trajectory, title: str, path) -> Path:
-    """True against estimated friction over time, and both against velocity (the learnt map)."""
+    """
+    Plot true against estimated friction over time, and both against velocity.
+
+    Against velocity: the learnt map.
+    """
     figure, (in_time, in_velocity) = _new_figure(2)
     t = trajectory.t
     in_time.plot(t, trajectory.friction, lw=1.0, label="true f")
@@ -78,7 +82,7 @@ def plot_friction(trajectory, title: str, path) -> Path:
 
 def plot_error_comparison(runs: Sequence[tuple[str, object]], quantity: str, title: str,
                           path) -> Path:
-    """The tracking error of several runs on one axis, e.g. PD against PD + SVM."""
+    """Return the tracking error of several runs on one axis, e.g. PD against PD + SVM."""
     error, error_label = _QUANTITIES[quantity][2], _QUANTITIES[quantity][4]
     figure, (axis,) = _new_figure(1)
     for label, trajectory in runs:

@@ -67,7 +67,9 @@ def run_experiment(system: str, estimator=None, duration: float = 20.0) -> Traje
 
 def fit_friction_model(trajectory: Trajectory, decimate: int = 1) -> tuple[SplineSVR, int]:
     """
-    The SVR of (9)-(14) on the run's (true velocity, true friction) samples, as (8) prescribes.
+    Return the SVR of (9)-(14) on the run's (true velocity, true friction) samples.
+
+    As (8) prescribes.
     """
     pairs = reduce_pairs(pairs_from_friction(trajectory.velocity, trajectory.friction),
                          decimate=decimate)

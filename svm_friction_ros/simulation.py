@@ -51,7 +51,7 @@ class Trajectory:
         return self.t.size
 
     def save(self, path) -> Path:
-        """npz of plain float arrays plus JSON metadata; no pickled objects."""
+        """Save as npz of plain float arrays plus JSON metadata; no pickled objects."""
         path = Path(path)
         np.savez_compressed(path, format_version=np.array(TRAJECTORY_FORMAT_VERSION),
                             metadata=np.array(json.dumps(self.metadata)),

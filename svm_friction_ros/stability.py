@@ -110,11 +110,13 @@ def stability_report(mass: float, epsilon: float, max_acceleration: float,
 def sampled_loop_spectral_radius(mass: float, kp: float, kd: float, period: float,
                                  delay_samples: int = 0) -> float:
     """
-    Spectral radius of the sampled PD loop on the inertia m·ẍ = u, the torque held over each
-    sample (ZOH) and applied `delay_samples` samples late (0: the command answers the state of the
-    sample it is applied after, as in the paced loop and fresh realtime commands). Below 1 the loop is
-    stable; (19)-(20) only bound the gains from below, this bounds them from above — for
-    delay 0 exactly kd < 2m/T and kp < 2·kd/T (Jury). Friction, which only dissipates, is left out.
+    Spectral radius of the sampled PD loop on the inertia m·ẍ = u.
+
+    The torque held over each sample (ZOH) and applied `delay_samples` samples late (0: the
+    command answers the state of the sample it is applied after, as in the paced loop and fresh
+    realtime commands). Below 1 the loop is stable; (19)-(20) only bound the gains from below, this
+    bounds them from above — for delay 0 exactly kd < 2m/T and kp < 2·kd/T (Jury). Friction, which
+    only dissipates, is left out.
     """
     for name, value in (("mass", mass), ("period", period)):
         if not (math.isfinite(value) and value > 0.0):

@@ -10,9 +10,9 @@ kernel: for x, y ≥ 0 it equals ``1 + x·y + ∫₀^∞ (x−t)₊ (y−t)₊ d
 On raw velocities of both signs it is *not* (on [−1.2, 1.2] its Gram matrix has an eigenvalue near
 −0.36, so the dual (11) is not convex).  Velocities are therefore mapped into [0, ∞) by an offset:
 ``s = v + offset_``.  By default ``offset_ = −min(v_train)``, so the slowest training velocity maps
-to s = 0; a given ``offset`` must map every training velocity to s ≥ 0.  For s < 0 (a velocity below
-the training range) the kernel is continued by its integral form (``1 + x·y``, PSD), which is what
-the fitted function does there anyway: it is linear.
+to s = 0; a given ``offset`` must map every training velocity to s ≥ 0.  For s < 0 (a velocity
+below the training range) the kernel is continued by its integral form (``1 + x·y``, PSD), which
+is what the fitted function does there anyway: it is linear.
 
 The function class and the sparse primal
 ----------------------------------------
@@ -77,8 +77,10 @@ DEFAULT_TOL = {"sparse": {"clarabel": 1e-9, "osqp": 1e-8},
 
 class ModelFileError(ValueError):
     """
-    A model file that is missing, unreadable, corrupt, of another format or version, or
-    inconsistent.  The message names the file and the problem.
+    A bad model file.
+
+    One that is missing, unreadable, corrupt, of another format or version, or inconsistent.  The
+    message names the file and the problem.
     """
 
 
@@ -114,8 +116,9 @@ def spline_kernel(a, b=None, *, negative: str = "extend") -> np.ndarray:
 
 def _representer(knots, weights, s):
     """
-    ``h(s) = Σ_j w_j k(z_j, s)`` and ``h'(s)`` for sorted knots ``z_j ≥ 0`` (the PSD kernel),
-    in O((n + len(s)) log n) by prefix sums — the paper's form (14) without an l × l matrix.
+    ``h(s) = Σ_j w_j k(z_j, s)`` and ``h'(s)`` for sorted knots ``z_j ≥ 0`` (the PSD kernel).
+
+    In O((n + len(s)) log n) by prefix sums — the paper's form (14) without an l × l matrix.
     """
     z = np.asarray(knots, float)
     w = np.asarray(weights, float)
@@ -149,9 +152,9 @@ def _qp(P, q, A, lo, up, backend, tol, max_iter, max_threads=0):
         r = solver.solve(raise_error=False)
         status = str(r.info.status)
         ok = status in ("solved", "solved inaccurate")
-        return dict(x=np.asarray(r.x, float), y=np.asarray(r.y, float), status=status,
-                    n_iter=int(r.info.iter), ok=ok, exact=status == "solved",
-                    obj=float(r.info.obj_val))
+        return {"x": np.asarray(r.x, float), "y": np.asarray(r.y, float), "status": status,
+                "n_iter": int(r.info.iter), "ok": ok, "exact": status == "solved",
+                "obj": float(r.info.obj_val)}
     if backend == "clarabel":
         A = A.tocsr()
         eq = np.isfinite(lo) & np.isfinite(up) & (lo == up)
@@ -190,9 +193,10 @@ def _qp(P, q, A, lo, up, backend, tol, max_iter, max_threads=0):
         y[iup] += z[n1:n2]
         y[ilo] -= z[n2:]
         status = str(sol.status)
-        return dict(x=np.asarray(sol.x, float), y=y, status=status, n_iter=int(sol.iterations),
-                    ok=status in ("Solved", "AlmostSolved"), exact=status == "Solved",
-                    obj=float(sol.obj_val))
+        return {"x": np.asarray(sol.x, float), "y": y, "status": status,
+                "n_iter": int(sol.iterations),
+                "ok": status in ("Solved", "AlmostSolved"), "exact": status == "Solved",
+                "obj": float(sol.obj_val)}
     raise ValueError(f"backend must be one of {BACKENDS}, not {backend!r}")
 
 
@@ -265,7 +269,7 @@ def _solve_sparse(knots, inv, y, C, eps, backend, tol, max_iter):
 
 
 def _solve_dense(z, y, C, eps, backend, tol, max_iter):
-    """The dense dual (11) with variables (β, α), α* = β + α."""
+    """Return the dense dual (11) with variables (β, α), α* = β + α."""
     n = len(y)
     K = spline_kernel(z, z)
     P = sp.block_diag([sp.csc_matrix(K), sp.csc_matrix((n, n))]).tocsc()
@@ -331,6 +335,7 @@ class SplineSVR:
     An interior-point solution leaves every multiplier non-zero (inside the tube ~1e-9·C, growing
     towards the tube's edge), so support_ covers all samples and (14) needs them all; how many
     samples the fit really rests on is n_on_tube_: |f(x_i) − y_i| ≥ (1 − TUBE_EDGE)·ε.
+
     """
 
     def __init__(self, C: float = 1e5, epsilon: float = 1e-4, offset: float | None = None,
@@ -346,8 +351,8 @@ class SplineSVR:
 
     # -- sklearn plumbing
     def get_params(self, deep=True):
-        return dict(C=self.C, epsilon=self.epsilon, offset=self.offset, solver=self.solver,
-                    backend=self.backend, tol=self.tol, max_iter=self.max_iter)
+        return {"C": self.C, "epsilon": self.epsilon, "offset": self.offset, "solver": self.solver,
+                "backend": self.backend, "tol": self.tol, "max_iter": self.max_iter}
 
     def set_params(self, **params):
         for key, value in params.items():
@@ -520,8 +525,9 @@ class SplineSVR:
 
     def decision_function_paper(self, X) -> np.ndarray:
         """
-        The paper's form (14), ``Σ_i (α*_i − α_i) k(x_i, x) + b̄``, over the support vectors
-        (kernel (12) on shifted inputs, PSD extension below 0) — a reference for ``predict``.
+        Return the paper's form (14) over the support vectors — a reference for ``predict``.
+
+        ``Σ_i (α*_i − α_i) k(x_i, x) + b̄`` (kernel (12) on shifted inputs, PSD extension below 0).
         """
         self._check_fitted()
         s = _as_1d(X, "X") + self.offset_
@@ -532,7 +538,7 @@ class SplineSVR:
 
     # -- model file
     def to_dict(self) -> dict:
-        """The model as plain JSON-able data (the model file's content)."""
+        """Return the model as plain JSON-able data (the model file's content)."""
         self._check_fitted()
         return {
             "format": FORMAT_NAME,

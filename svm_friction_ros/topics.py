@@ -22,14 +22,18 @@ LOOP_TOPICS = (STATE, FRICTION, COMMAND, REFERENCE, ERROR, ESTIMATE)
 
 
 def in_namespace(topic: str, namespace: str = "/") -> str:
-    """The absolute name of a relative topic in `namespace` (as rcl resolves it, without remaps)."""
+    """
+    Return the absolute name of a relative topic in `namespace`.
+
+    As rcl resolves it, without remaps.
+    """
     if topic.startswith("/"):
         return topic
     return f"{namespace.rstrip('/')}/{topic}"
 
 
 def loop_namespaces(topic_names) -> list[str]:
-    """The namespaces in which a set of absolute topic names holds a whole loop, sorted."""
+    """Return the namespaces in which a set of absolute topic names holds a whole loop, sorted."""
     names = set(topic_names)
     candidates = {name[: -len(STATE)] for name in names if name.endswith("/" + STATE)}
     return sorted(ns.rstrip("/") or "/" for ns in candidates

@@ -20,7 +20,7 @@ class FitError:
     """Fit error on a set of pairs: everywhere, and away from the jump at v = 0."""
 
     rms: float
-    max: float
+    max: float  # noqa: A003 (the field name of the API)
     max_away_from_jump: float
 
     @classmethod
@@ -67,8 +67,10 @@ class TrainingReport:
 def train(pairs: Pairs, C: float = 1e5, epsilon: float = 1e-4, bins: int = 0,
           decimate: int = 1) -> tuple[SplineSVR, TrainingReport]:
     """
-    Reduce the pairs as asked, fit, and report the error both on what was fitted and on every
-    extracted pair, so the cost of binning or decimation is visible.
+    Reduce the pairs as asked, fit, and report the error.
+
+    The error both on what was fitted and on every extracted pair, so the cost of binning or
+    decimation is visible.
     """
     used = reduce_pairs(pairs, bins=bins, decimate=decimate)
     started = time.perf_counter()

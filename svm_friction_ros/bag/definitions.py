@@ -18,7 +18,8 @@ PRIMITIVE_TYPES = frozenset({
     "int32", "uint32", "int64", "uint64", "string", "wstring",
 })
 SEPARATOR = "=" * 80 + "\n"
-# A field's type at the start of a line: "std_msgs/Header header", "Point[] points", "float64[3] x".
+# A field's type at the start of a line: "std_msgs/Header header", "Point[] points",
+# "float64[3] x".
 _FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
 _TYPE_NAME = re.compile(r"^([a-zA-Z][a-zA-Z0-9_]*)/(?:msg/)?([a-zA-Z][a-zA-Z0-9_]*)$")
 _MAX_DEPTH = 50
@@ -42,6 +43,8 @@ def share_directories() -> list[Path]:
 
 def split_type_name(type_name: str) -> tuple[str, str]:
     """
+    Return (package, type) of a type name.
+
     ("sensor_msgs", "JointState") from "sensor_msgs/msg/JointState" or "sensor_msgs/JointState".
     """
     match = _TYPE_NAME.match(type_name)
@@ -64,12 +67,13 @@ class MessageDefinitions:
     """Finds `.msg` files under share directories and builds (and caches) full definitions."""
 
     def __init__(self, share_dirs: list[Path] | None = None):
-        self._share_dirs = share_directories() if share_dirs is None else [Path(p) for p in share_dirs]
+        self._share_dirs = (share_directories() if share_dirs is None
+                            else [Path(p) for p in share_dirs])
         self._texts: dict[tuple[str, str], str] = {}
         self._full: dict[str, str] = {}
 
     def msg_text(self, type_name: str) -> str:
-        """The `.msg` file text of one type, as stored on disk."""
+        """Return the `.msg` file text of one type, as stored on disk."""
         key = split_type_name(type_name)
         if key not in self._texts:
             package, name = key
@@ -85,7 +89,7 @@ class MessageDefinitions:
         return self._texts[key]
 
     def full_text(self, type_name: str) -> str:
-        """The type's `.msg` text with all its dependencies appended, rosbag2 style."""
+        """Return the type's `.msg` text with all its dependencies appended, rosbag2 style."""
         if type_name not in self._full:
             seen: set[str] = set()
             self._full[type_name] = self._append_dependencies(type_name, seen, _MAX_DEPTH)

@@ -67,11 +67,12 @@ def qos_profile_record(history: str, depth: int, reliability: str, durability: s
 
 
 def normalize_qos_profile(profile: dict) -> dict:
-    """A profile from any metadata version, with policy names instead of enum integers."""
+    """Return a profile from any metadata version, with policy names instead of enum integers."""
     result = dict(profile)
     for policy, names in _POLICY_NAMES_BY_VALUE.items():
         value = result.get(policy, "unknown")
-        result[policy] = names.get(value, "unknown") if isinstance(value, int) else str(value).lower()
+        result[policy] = (names.get(value, "unknown") if isinstance(value, int)
+                          else str(value).lower())
     for policy in _DURATION_POLICIES:
         result.setdefault(policy, duration_record(INFINITE_DURATION_NS))
     result.setdefault("depth", 0)
@@ -81,7 +82,9 @@ def normalize_qos_profile(profile: dict) -> dict:
 
 def dump_qos_profiles(profiles: list[dict]) -> str:
     """
-    The `offered_qos_profiles` MCAP channel-metadata string (a YAML list, as rosbag2 dumps it).
+    Return the `offered_qos_profiles` MCAP channel-metadata string.
+
+    A YAML list, as rosbag2 dumps it.
     """
     if not profiles:
         return ""
@@ -106,7 +109,7 @@ class TopicInfo:
     """One recorded topic: what rosbag2 keeps per topic, plus its message count."""
 
     name: str
-    type: str
+    type: str  # noqa: A003 (rosbag2's field name, part of the API)
     offered_qos_profiles: list[dict] = field(default_factory=list)
     type_description_hash: str = ""
     serialization_format: str = SERIALIZATION_FORMAT
@@ -141,7 +144,7 @@ class BagMetadata:
         return sum(t.message_count for t in self.topics)
 
     def to_record(self) -> dict:
-        """The mapping under `rosbag2_bagfile_information`, keys in rosbag2's order."""
+        """Return the mapping under `rosbag2_bagfile_information`, keys in rosbag2's order."""
         starting_time = {"nanoseconds_since_epoch": int(self.starting_time_ns)}
         duration = {"nanoseconds": int(self.duration_ns)}
         return {
@@ -171,7 +174,9 @@ class BagMetadata:
 
     def write(self, bag_dir: Path) -> Path:
         """
-        Write `<bag_dir>/metadata.yaml` through a temporary file, so it is never half written.
+        Write `<bag_dir>/metadata.yaml` through a temporary file.
+
+        So it is never half written.
         """
         path = Path(bag_dir) / METADATA_FILE
         partial = path.with_name(path.name + ".partial")
@@ -188,7 +193,8 @@ class BagMetadata:
             info = document[ROOT_KEY]
             storage = info.get("storage_identifier")
             if storage != STORAGE_IDENTIFIER:
-                raise MetadataError(f"{path}: storage {storage!r} is not supported, only MCAP bags")
+                raise MetadataError(
+                    f"{path}: storage {storage!r} is not supported, only MCAP bags")
             files = info.get("relative_file_paths") or []
             if len(files) != 1:
                 raise MetadataError(f"{path}: lists {len(files)} bag files; only single-file bags "
@@ -215,4 +221,5 @@ class BagMetadata:
         except (OSError, UnicodeDecodeError, yaml.YAMLError) as error:
             raise MetadataError(f"{path}: unreadable ({error})") from None
         except (KeyError, TypeError, ValueError, AttributeError) as error:
-            raise MetadataError(f"{path}: not a rosbag2 metadata file (bad or missing {error})") from None
+            raise MetadataError(
+                f"{path}: not a rosbag2 metadata file (bad or missing {error})") from None

@@ -24,7 +24,11 @@ _POLICIES = {"history": HistoryPolicy, "reliability": ReliabilityPolicy,
 
 
 def _is_interface_package(package: str) -> bool:
-    """Registered in the ament index as a package of ROS interfaces (rosidl_interfaces)."""
+    """
+    Return whether `package` is a package of ROS interfaces.
+
+    That is, registered as one in the ament index (rosidl_interfaces).
+    """
     return any((share / "ament_index" / "resource_index" / "rosidl_interfaces" / package).is_file()
                for share in share_directories())
 
@@ -32,7 +36,7 @@ def _is_interface_package(package: str) -> bool:
 @lru_cache(maxsize=None)
 def message_class(type_name: str):
     """
-    The Python class of "pkg/msg/Type"; LookupError when its package is not installed.
+    Return the Python class of "pkg/msg/Type"; LookupError when its package is not installed.
 
     Type names come from bags and from the graph, so only packages the ament index lists as
     interface packages are imported: a name in a bag never makes an arbitrary module run.
@@ -47,16 +51,17 @@ def message_class(type_name: str):
 
 
 def deserialize(data: bytes, type_name: str):
-    """A ROS message object from raw CDR bytes (e.g. a JointState from a bag)."""
+    """Return a ROS message object from raw CDR bytes (e.g. a JointState from a bag)."""
     return deserialize_message(data, message_class(type_name))
 
 
 def _nanoseconds(duration: Duration) -> int:
-    return INFINITE_DURATION_NS if duration.nanoseconds >= INFINITE_DURATION_NS else duration.nanoseconds
+    return (INFINITE_DURATION_NS if duration.nanoseconds >= INFINITE_DURATION_NS
+            else duration.nanoseconds)
 
 
 def qos_to_record(qos: QoSProfile) -> dict:
-    """An offered QoS profile (from graph discovery) as a rosbag2 version-9 record."""
+    """Return an offered QoS profile (from graph discovery) as a rosbag2 version-9 record."""
     return qos_profile_record(
         history=qos.history.name.lower(), depth=qos.depth,
         reliability=qos.reliability.name.lower(), durability=qos.durability.name.lower(),
@@ -67,14 +72,18 @@ def qos_to_record(qos: QoSProfile) -> dict:
 
 
 def _policy(record: dict, policy: str):
-    """The rclpy enum member of a recorded policy name; unknown names fall back to the default."""
+    """
+    Return the rclpy enum member of a recorded policy name.
+
+    Unknown names fall back to the default.
+    """
     enum = _POLICIES[policy]
     name = str(record[policy]).upper()
     return enum[name] if name in enum.__members__ and name != "UNKNOWN" else enum.SYSTEM_DEFAULT
 
 
 def subscription_qos(offered: list[QoSProfile], depth: int) -> QoSProfile:
-    """What a recorder must request to match every publisher offering `offered`."""
+    """Return what a recorder must request to match every publisher offering `offered`."""
     reliable = bool(offered) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
     latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL
                                     for q in offered)
@@ -85,7 +94,7 @@ def subscription_qos(offered: list[QoSProfile], depth: int) -> QoSProfile:
 
 
 def publisher_qos(recorded: list[dict], depth: int) -> QoSProfile:
-    """What a player offers for a topic recorded with the `recorded` offered profiles."""
+    """Return what a player offers for a topic recorded with the `recorded` offered profiles."""
     keys = ("reliability", "durability", "deadline", "liveliness", "liveliness_lease_duration")
     if not recorded or any({k: p[k] for k in keys} != {k: recorded[0][k] for k in keys}
                            for p in recorded):

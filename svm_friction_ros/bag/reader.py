@@ -34,7 +34,7 @@ class BagMessage:
     """One recorded message: its topic and type, times in ns since the epoch, raw CDR bytes."""
 
     topic: str
-    type: str
+    type: str  # noqa: A003 (the field name of the API)
     log_time: int       # when the recorder received it
     publish_time: int   # the publisher's source timestamp
     sequence: int
@@ -96,7 +96,8 @@ class BagReader:
             summary = reader.get_summary()
         except DAMAGE_ERRORS as error:
             raise BagError(f"{self.path}: truncated or unfinished MCAP ({describe_error(error)}); "
-                           f"if its recording was killed, run `bag_repair {self.bag_dir}`") from None
+                           "if its recording was killed, run "
+                           f"`bag_repair {self.bag_dir}`") from None
         if header.profile != Profile.ROS2:
             raise BagError(f"{self.path}: MCAP profile {header.profile!r} is not rosbag2's 'ros2'")
         if summary is None or summary.statistics is None:
@@ -118,7 +119,8 @@ class BagReader:
             try:
                 qos = load_qos_profiles(channel.metadata.get("offered_qos_profiles", ""))
             except ValueError:
-                raise BagError(f"{self.path}: topic {channel.topic} has unreadable offered QoS") from None
+                raise BagError(
+                    f"{self.path}: topic {channel.topic} has unreadable offered QoS") from None
             self._types[channel.id] = schema.name
             self.definitions[schema.name] = schema.data.decode("utf-8", errors="replace")
             self.topics[channel.topic] = TopicInfo(
@@ -176,7 +178,9 @@ class BagReader:
 
     def verify(self) -> int:
         """
-        Read the whole file, checking every CRC (chunks, data section); returns messages seen.
+        Read the whole file, checking every CRC (chunks, data section).
+
+        Returns messages seen.
         """
         count = 0
         try:

@@ -43,7 +43,8 @@ class RepairReport:
 
     def to_text(self) -> str:
         if self.already_complete:
-            return f"{self.bag_file}: complete, {self.messages_kept} messages; metadata.yaml rebuilt"
+            return (f"{self.bag_file}: complete, {self.messages_kept} messages; metadata.yaml "
+                    "rebuilt")
         lines = [f"{self.bag_file}: repaired, kept {self.messages_kept} messages in "
                  f"{self.chunks_kept} complete chunks; dropped {self.bytes_dropped} bytes after "
                  f"the last complete record ({self.stopped_because})"]
@@ -54,7 +55,11 @@ class RepairReport:
 
 
 def _bag_file_of(path: Path) -> Path:
-    """The one .mcap file of a bag folder (metadata.yaml may be missing or damaged) or the path."""
+    """
+    Return the one .mcap file of a bag folder, or the path.
+
+    The folder's metadata.yaml may be missing or damaged.
+    """
     path = Path(path)
     if path.is_file():
         return path

@@ -145,7 +145,7 @@ class McapBagFile:
         return {c.topic.name: self._counts[i] for i, c in self._channels.items()}
 
     def metadata(self) -> BagMetadata:
-        """The bag metadata of what has been written so far."""
+        """Return the bag metadata of what has been written so far."""
         topics = []
         for channel_id, channel in self._channels.items():
             channel.topic.message_count = self._counts[channel_id]
@@ -159,7 +159,9 @@ class McapBagFile:
 
     def close(self) -> BagMetadata:
         """
-        Write the last chunk, the rosbag2 metadata record, summary and indexes; close the file.
+        Write the last chunk, the rosbag2 metadata record, summary and indexes.
+
+        Then close the file.
         """
         if self.closed:
             return self.metadata()
@@ -205,7 +207,8 @@ def _prepare_bag_dir(bag_dir: Path, overwrite: bool) -> None:
     """Create the empty bag folder, refusing to replace a bag unless asked."""
     if bag_dir.exists():
         if not overwrite:
-            raise BagWriteError(f"{bag_dir} already exists; choose another name or allow overwrite")
+            raise BagWriteError(
+                f"{bag_dir} already exists; choose another name or allow overwrite")
         if not bag_dir.is_dir():
             raise BagWriteError(f"{bag_dir} exists and is not a folder")
         for stale in [bag_dir / "metadata.yaml", *bag_dir.glob("*.mcap")]:
@@ -213,4 +216,5 @@ def _prepare_bag_dir(bag_dir: Path, overwrite: bool) -> None:
     try:
         bag_dir.mkdir(parents=True, exist_ok=True)
     except OSError as error:
-        raise BagWriteError(f"cannot create bag folder {bag_dir}: {error.strerror or error}") from None
+        raise BagWriteError(
+            f"cannot create bag folder {bag_dir}: {error.strerror or error}") from None
