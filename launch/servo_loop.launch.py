@@ -1,4 +1,5 @@
-"""The emulated servo loop: plant_node and controller_node, and recorder_node with record:=true.
+"""
+The emulated servo loop: plant_node and controller_node, and recorder_node with record:=true.
 
     ros2 launch svm_friction_ros servo_loop.launch.py system:=2
     ros2 launch svm_friction_ros servo_loop.launch.py system:=1 model:=out/model.json
@@ -18,21 +19,22 @@ package's Fast DDS discovery profile is used unless FASTRTPS_DEFAULT_PROFILES_FI
 """
 import os
 
-import yaml
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+import yaml
 
 from svm_friction_ros.launch import CONFIG_FILES, FASTDDS_PROFILE_VARIABLE, node_section
 
 PACKAGE = "svm_friction_ros"
 REALTIME_PRIORITY = 50
 ARGUMENTS = (
-    ("system", "1", ["1", "2"], "1: LuGre friction, paper Table 1; 2: set-valued Stribeck, Table 2"),
-    ("model", "", None, "SVR model file (trainer_node output): the controller compensates friction "
-                        "with it (compensation:=svm); '' = PD alone"),
+    ("system", "1", ["1", "2"],
+     "1: LuGre friction, paper Table 1; 2: set-valued Stribeck, Table 2"),
+    ("model", "", None, "SVR model file (trainer_node output): the controller compensates "
+                        "friction with it (compensation:=svm); '' = PD alone"),
     ("record", "false", ["true", "false"], "also run recorder_node, writing an MCAP bag"),
     ("bag", "", None, "record:=true: bag folder to create ('' = rosbag2_<date>-<time> here)"),
     ("clock_mode", "paced", ["paced", "realtime"],
@@ -55,7 +57,8 @@ def loop_nodes(context):
     try:
         real_time_factor = float(arg["real_time_factor"])
     except ValueError:
-        raise ValueError(f"real_time_factor must be a number; got {arg['real_time_factor']!r}") from None
+        raise ValueError(
+            f"real_time_factor must be a number; got {arg['real_time_factor']!r}") from None
     priority = 0 if paced else REALTIME_PRIORITY
 
     plant = node_section(config, "plant_node")
@@ -84,9 +87,11 @@ def loop_nodes(context):
 
 
 def generate_launch_description():
-    actions = [DeclareLaunchArgument(name, default_value=default, choices=choices, description=text)
+    actions = [DeclareLaunchArgument(name, default_value=default, choices=choices,
+                                     description=text)
                for name, default, choices, text in ARGUMENTS]
     if not os.environ.get(FASTDDS_PROFILE_VARIABLE):
-        profile = os.path.join(get_package_share_directory(PACKAGE), "config", "fastdds_discovery.xml")
+        profile = os.path.join(get_package_share_directory(PACKAGE), "config",
+                               "fastdds_discovery.xml")
         actions.append(SetEnvironmentVariable(FASTDDS_PROFILE_VARIABLE, profile))
     return LaunchDescription([*actions, OpaqueFunction(function=loop_nodes)])

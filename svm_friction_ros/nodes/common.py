@@ -1,5 +1,7 @@
-"""What the plant and controller nodes share: sample stamps, QoS, executors, parameter checks,
-loop statistics and diagnostics.
+"""
+What the plant and controller nodes share.
+
+Sample stamps, QoS, executors, parameter checks, loop statistics and diagnostics.
 
 Kept in one place so that both ends of the loop agree on the stamp ↔ sample mapping and on the
 QoS of the latency-critical topics.
@@ -10,25 +12,25 @@ import ctypes
 import json
 import math
 import os
+from pathlib import Path
 import signal
 import sys
 import threading
 import time
-from pathlib import Path
 from typing import NamedTuple
 
-import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
-from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from svm_friction_ros.files import ensure_writable
@@ -54,8 +56,11 @@ def stamp_ns(stamp: Time) -> int:
 
 
 def joint_state(*fields: str) -> JointState:
-    """A JointState for the servo joint with one-element arrays in `fields`, reused per sample
-    (only the values and the stamp change, so no lists are built in the 1 kHz path)."""
+    """
+    Return a JointState for the servo joint with one-element arrays in `fields`, reused per sample.
+
+    Only the values and the stamp change, so no lists are built in the 1 kHz path.
+    """
     msg = JointState()
     msg.name = [JOINT_NAME]
     for name in fields:
@@ -73,32 +78,45 @@ samples in the middle of a run on a loaded 2-core machine; the depth costs only 
 
 
 def loop_qos(publisher: bool = False) -> QoSProfile:
-    """QoS of the loop topics: reliable keep-last, so a recorder on the same topics loses
-    nothing. Readers keep a short queue (the newest state matters); publishers keep
-    PUBLISHER_HISTORY for slow readers. Users change it through rclpy's QoS overrides
-    (QOS_OVERRIDES), e.g. `qos_overrides./servo/state.publisher.reliability: best_effort`."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_HISTORY if publisher else 10,
+    """
+    Return the QoS of the loop topics: reliable keep-last.
+
+    So a recorder on the same topics loses nothing.
+
+    Readers keep a short queue (the newest state matters); publishers keep PUBLISHER_HISTORY for
+    slow readers. Users change it through rclpy's QoS overrides (QOS_OVERRIDES), e.g.
+    `qos_overrides./servo/state.publisher.reliability: best_effort`.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST,
+                      depth=PUBLISHER_HISTORY if publisher else 10,
                       reliability=ReliabilityPolicy.RELIABLE)
 
 
 def loop_publisher(node, msg_type, topic: str):
-    """A loop topic's publisher, its history, depth and reliability overridable (read-only
-    `qos_overrides.<topic>.publisher.*` parameters, as rosbag2 and ros2_control offer them)."""
+    """
+    Return a loop topic's publisher, its history, depth and reliability overridable.
+
+    Through read-only `qos_overrides.<topic>.publisher.*` parameters, as rosbag2 and ros2_control
+    offer them.
+    """
     return node.create_publisher(msg_type, topic, loop_qos(publisher=True),
                                  qos_overriding_options=QOS_OVERRIDES)
 
 
 def loop_subscription(node, msg_type, topic: str, callback):
-    """A loop topic's subscription, overridable as loop_publisher's (`….subscription.*`)."""
+    """Return a loop topic's subscription, overridable as loop_publisher's (`….subscription.*`)."""
     return node.create_subscription(msg_type, topic, callback, loop_qos(),
                                     qos_overriding_options=QOS_OVERRIDES)
 
 
 def publish_if_read(publisher, msg: JointState, stamp: Time, **values: float) -> None:
-    """Fill a reused one-joint message (field=value) and publish it, only while a reader is
-    matched: a publish without one still costs ~17 µs, and the analysis topics are off the loop's
-    critical path (bench/bench_paced.py). A reader that joins later gets the samples from then on,
-    as it would anyway."""
+    """
+    Fill a reused one-joint message (field=value) and publish it, only while a reader is matched.
+
+    a publish without one still costs ~17 µs, and the analysis topics are off the loop's critical
+    path (bench/bench_paced.py). A reader that joins later gets the samples from then on, as it
+    would anyway.
+    """
     if publisher.get_subscription_count():
         msg.header.stamp = stamp
         for field, value in values.items():
@@ -107,7 +125,7 @@ def publish_if_read(publisher, msg: JointState, stamp: Time, **values: float) ->
 
 
 def make_executor(kind: str):
-    """The C++ EventsExecutor (no wait-set rebuild per callback) or rclpy's default one."""
+    """Return the C++ EventsExecutor (no wait-set rebuild per callback) or rclpy's default one."""
     if kind == "events":
         from rclpy.experimental import EventsExecutor
         return EventsExecutor()
@@ -116,8 +134,10 @@ def make_executor(kind: str):
 
 
 def run_node(node_class, args=None) -> int:
-    """init → spin until SIGINT/SIGTERM (or `node.finished`) → node.stop() → clean shutdown;
-    the exit status (1: refused to start, the reason on stderr; or the node's `exit_status`).
+    """
+    Run: init → spin until SIGINT/SIGTERM (or `node.finished`) → node.stop() → clean shutdown.
+
+    The exit status (1: refused to start, the reason on stderr; or the node's `exit_status`).
 
     Spins with spin_once in a loop rather than spin(): rclpy 7.1's EventsExecutor.spin() does
     not return when the context is shut down (measured: SIGINT leaves it busy-looping), while
@@ -146,11 +166,14 @@ def run_node(node_class, args=None) -> int:
 
 
 def init_stoppable(args=None) -> threading.Event:
-    """rclpy.init where SIGINT and SIGTERM only set the returned Event, instead of shutting the
-    context down at once, so a node can still hand its last samples to the recorder (or close its
-    bag) before it exits. A flag, not KeyboardInterrupt: the signal is mostly delivered inside a
-    callback, where the C++ EventsExecutor catches and logs the exception, and the node would
-    never stop."""
+    """
+    Call rclpy.init where SIGINT and SIGTERM only set the returned Event.
+
+    Instead of shutting the context down at once, so a node can still hand its last samples to the
+    recorder (or close its bag) before it exits. A flag, not KeyboardInterrupt: the signal is
+    mostly delivered inside a callback, where the C++ EventsExecutor catches and logs the
+    exception, and the node would never stop.
+    """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -159,10 +182,13 @@ def init_stoppable(args=None) -> threading.Event:
 
 
 def create_or_report(name: str, node_factory):
-    """The node, or None after one line on stderr that says what is wrong (never a traceback).
+    """
+    Return the node, or None after one line on stderr that says what is wrong (never a traceback).
+
     A node's constructor raises ValueError (ModelFileError, the config errors) for a parameter or
     file it cannot start with, rclpy a ParameterException for a value outside its descriptor's
-    range; both messages name the parameter."""
+    range; both messages name the parameter.
+    """
     try:
         return node_factory()
     except (ValueError, ParameterException) as error:
@@ -175,14 +201,17 @@ FLUSH_STEP = Duration(seconds=0.01)
 
 
 def flush_publishers(node, executor, timeout: float = 5.0) -> None:
-    """Wait (bounded) until every reliable publisher's samples are acknowledged, so a reader that
-    fell behind — the recorder on a loaded machine — still gets the end of the run. Readers
-    acknowledge (and ask again for lost samples) only on the writer's heartbeat: every 100 ms in
-    the package's Fast DDS profile, so this takes ~0.3 s (3 s heartbeats, Fast DDS's default,
-    made it 3.2 s: bench/bench_shutdown.py). The deadline is one for all publishers and generous:
-    a reader killed with SIGKILL never acknowledges until its lease ends. The
-    executor keeps turning meanwhile, so the node's services answer until it exits (a blocking
-    wait left a stopping node discovered but silent for up to 5 s: bench/bench_services.py)."""
+    """
+    Wait (bounded) until every reliable publisher's samples are acknowledged.
+
+    So a reader that fell behind — the recorder on a loaded machine — still gets the end of the
+    run. Readers acknowledge (and ask again for lost samples) only on the writer's heartbeat: every
+    100 ms in the package's Fast DDS profile, so this takes ~0.3 s (3 s heartbeats, Fast DDS's
+    default, made it 3.2 s: bench/bench_shutdown.py). The deadline is one for all publishers and
+    generous: a reader killed with SIGKILL never acknowledges until its lease ends. The executor
+    keeps turning meanwhile, so the node's services answer until it exits (a blocking wait left a
+    stopping node discovered but silent for up to 5 s: bench/bench_services.py).
+    """
     if not rclpy.ok(context=node.context):
         return
     deadline = time.monotonic() + timeout
@@ -194,8 +223,12 @@ def flush_publishers(node, executor, timeout: float = 5.0) -> None:
 
 
 def reduce_timer_slack() -> None:
-    """Let this thread's sleeps end within 1 µs of their deadline instead of Linux's default
-    50 µs slack (prctl PR_SET_TIMERSLACK); a no-op where prctl is missing."""
+    """
+    Let this thread's sleeps end within 1 µs of their deadline.
+
+    Instead of Linux's default 50 µs slack (prctl PR_SET_TIMERSLACK); a no-op where prctl is
+    missing.
+    """
     try:
         ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0)
     except (OSError, AttributeError):
@@ -203,8 +236,11 @@ def reduce_timer_slack() -> None:
 
 
 def apply_scheduling(cpu: int, priority: int) -> None:
-    """Pin every thread of this process (the DDS ones too) to `cpu` (-1: leave free) and give
-    them SCHED_FIFO `priority` (0: normal scheduling). Threads started later inherit both.
+    """
+    Pin every thread of this process to `cpu` and give them SCHED_FIFO `priority`.
+
+    Every thread: the DDS ones too. `cpu` -1: leave free; `priority` 0: normal scheduling. Threads
+    started later inherit both.
 
     On a loaded machine a normal thread waiting for the CPU misses its 1 ms slot; a FIFO
     thread preempts the others at once (Linux still reserves 5 % of each second for them).
@@ -223,8 +259,11 @@ class LoopOptions(NamedTuple):
 
 
 def declare_loop_parameters(node) -> LoopOptions:
-    """The read-only parameters both loop nodes share: executor, CPU, priority, report; applies
-    the scheduling ones at once."""
+    """
+    Return the read-only parameters both loop nodes share: executor, CPU, priority, report.
+
+    Applies the scheduling ones at once.
+    """
     declare = node.declare_parameter
     executor = declare("executor", "events", describe(
         "events (C++ EventsExecutor) or single_threaded (rclpy's default)", read_only=True,
@@ -255,13 +294,14 @@ def apply_scheduling_or_warn(node, cpu: int, priority: int) -> None:
 
 def describe(description: str, *, low: float | None = None, high: float | None = None,
              integer: bool = False, read_only: bool = False, choices=()) -> ParameterDescriptor:
-    """A ParameterDescriptor with an optional range and the allowed choices in its text."""
+    """Return a ParameterDescriptor with an optional range and the allowed choices in its text."""
     descriptor = ParameterDescriptor(description=description, read_only=read_only)
     if choices:
         descriptor.additional_constraints = "one of: " + ", ".join(choices)
     if low is not None:
         if integer:
-            descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=0)]
+            descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
+                                                     step=0)]
         else:
             descriptor.floating_point_range = [FloatingPointRange(from_value=float(low),
                                                                   to_value=float(high), step=0.0)]
@@ -269,8 +309,12 @@ def describe(description: str, *, low: float | None = None, high: float | None =
 
 
 def declare_all(node, declarations) -> None:
-    """Declare (name, default, descriptor) triples; a value given with --ros-args that breaks a
-    descriptor raises rclpy's ParameterException, which create_or_report prints as one line."""
+    """
+    Declare (name, default, descriptor) triples.
+
+    a value given with --ros-args that breaks a descriptor raises rclpy's ParameterException, which
+    create_or_report prints as one line.
+    """
     for name, default, descriptor in declarations:
         node.declare_parameter(name, default, descriptor)
 
@@ -290,7 +334,8 @@ def check_positive(name: str, value) -> float:
 # --- statistics -----------------------------------------------------------------------------
 
 class MicrosecondHistogram:
-    """Durations in 1 µs bins up to a ceiling (above it: one overflow bin, and the exact max).
+    """
+    Durations in 1 µs bins up to a ceiling (above it: one overflow bin, and the exact max).
 
     Constant memory however long the run, so a 10-minute loop does not grow, and exact
     percentiles to 1 µs for the whole run or for a one-second window.
@@ -324,23 +369,34 @@ class MicrosecondHistogram:
         if cumulative[-1] == 0:
             return math.nan
         index = int(np.searchsorted(cumulative, q / 100.0 * cumulative[-1]))
-        return min(float(index + 1), self.maximum_us) if index < self.counts.size - 1 else self.maximum_us
+        return min(float(index + 1),
+                   self.maximum_us) if index < self.counts.size - 1 else self.maximum_us
 
     def summary(self, prefix: str) -> dict:
-        return {f"{prefix}_p50_us": self.percentile_us(50), f"{prefix}_p99_us": self.percentile_us(99),
+        return {f"{prefix}_p50_us": self.percentile_us(50),
+                f"{prefix}_p99_us": self.percentile_us(99),
                 f"{prefix}_max_us": self.maximum_us if self.count else math.nan}
 
 
 def steady_timer(node, period: float, callback):
-    """A timer on the steady clock: the nodes' own timers measure wall time, so they run under
-    use_sim_time too (on the ROS clock, a plant's timers would wait for the /clock that only
-    the running plant publishes, and never start it)."""
+    """
+    Return a timer on the steady clock.
+
+    The nodes' own timers measure wall time, so they run under use_sim_time too (on the ROS clock,
+    a plant's timers would wait for the /clock that only the running plant publishes, and never
+    start it).
+    """
     return node.create_timer(period, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
-def diagnostic_status(node, task: str, level: bytes, message: str, values: dict) -> DiagnosticStatus:
-    """A status named "<node>: <task>" after the node's own name, with its namespace
-    ("axis1/plant_node: loop"), so the loops of several namespaces stay apart on /diagnostics."""
+def diagnostic_status(node, task: str, level: bytes, message: str,
+                      values: dict) -> DiagnosticStatus:
+    """
+    Return a status named "<node>: <task>" after the node's own name, with its namespace.
+
+    With the namespace ("axis1/plant_node: loop"), the loops of several namespaces stay apart on
+    /diagnostics.
+    """
     def text(value):
         return f"{value:.6g}" if isinstance(value, float) else str(value)
     return DiagnosticStatus(name=f"{node.get_fully_qualified_name().lstrip('/')}: {task}",
@@ -349,19 +405,27 @@ def diagnostic_status(node, task: str, level: bytes, message: str, values: dict)
 
 
 def check_report_file(path: str) -> None:
-    """Refuse at start, not after the run, a report file that could not be written: its folder
-    not creatable or not writable (e.g. under a regular file, or in /proc), or a folder itself."""
+    """
+    Refuse at start, not after the run, a report file that could not be written.
+
+    Its folder not creatable or not writable (e.g. under a regular file, or in /proc), or a folder
+    itself.
+    """
     if not path:
         return
     try:
         ensure_writable(path)
     except OSError as error:
-        raise ValueError(f"report_file {path}: cannot be written ({error.strerror or error})") from None
+        raise ValueError(
+            f"report_file {path}: cannot be written ({error.strerror or error})") from None
 
 
 def write_report(path: str, report: dict) -> None:
-    """The node's end-of-run figures as JSON (with its CPU seconds), for the main command's
-    summary and the benchmark."""
+    """
+    Return the node's end-of-run figures as JSON (with its CPU seconds).
+
+    For the main command's summary and the benchmark.
+    """
     if path:
         wall = time.monotonic() - _PROCESS_START
         report = dict(report, cpu_seconds=time.process_time(), wall_seconds=wall,

@@ -1,4 +1,5 @@
-"""The PD + SVM controller (16) as a ROS 2 node: one command per state, stamped like the state.
+"""
+The PD + SVM controller (16) as a ROS 2 node: one command per state, stamped like the state.
 
 The reference x_d(t) starts at the first state the controller answers (t = a state's stamp minus
 that one's), as a ros2_control controller starts on activation: a paced plant's first state is
@@ -22,10 +23,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from svm_friction_ros.control import COMPENSATION_INPUTS, PDSVMController
-from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, check_positive,
-                                           declare_loop_parameters, describe, diagnostic_status,
-                                           joint_state, loop_publisher, loop_subscription, publish_if_read, run_node,
-                                           stamp_ns, steady_timer, write_report)
+from svm_friction_ros.nodes.common import (check_choice, check_positive, declare_loop_parameters,
+                                           describe, diagnostic_status, joint_state,
+                                           loop_publisher, loop_subscription, MicrosecondHistogram,
+                                           publish_if_read, run_node, stamp_ns, steady_timer,
+                                           write_report)
 from svm_friction_ros.reference import SineReference, VelocityStaircase
 from svm_friction_ros.stability import sampled_loop_spectral_radius
 from svm_friction_ros.svr import SplineSVR
@@ -41,9 +43,13 @@ LIVE_PARAMETERS = {
     "kp": (5.0, "proportional gain kp of (16) [N·m/rad], > 0", (0.0, 1e6)),
     "kd": (1.0, "derivative gain kd of (16) [N·m·s/rad], > 0", (0.0, 1e6)),
     "compensation": ("none", "friction compensation f̂: none (PD alone) or svm"),
-    "compensation_input": ("measured", "velocity fed to f̂: measured ẋ as in (16), or desired ẋ_d"),
-    "model_path": ("", "SVR model file (SplineSVR.save), loaded when set, used when compensation is svm"),
-    "reference.type": ("sine", "x_d(t): sine, or a velocity staircase for friction identification"),
+    "compensation_input": ("measured",
+                           "velocity fed to f̂: measured ẋ as in (16), or desired ẋ_d"),
+    "model_path": ("",
+                   "SVR model file (SplineSVR.save), loaded when set, used when compensation is "
+                   "svm"),
+    "reference.type": ("sine",
+                       "x_d(t): sine, or a velocity staircase for friction identification"),
     "reference.amplitude": (1.0, "sine amplitude [rad]", (-1e6, 1e6)),
     "reference.frequency": (1.0, "sine angular frequency [rad/s], > 0", (0.0, 1e6)),
     "reference.offset": (0.0, "sine offset / staircase start position [rad]", (-1e6, 1e6)),
@@ -51,10 +57,11 @@ LIVE_PARAMETERS = {
     "reference.dwell": (2.0, "staircase plateau length [s], > 0", (0.0, 1e6)),
     "reference.transition": (0.5, "staircase blend length [s], > 0", (0.0, 1e6)),
     "torque_limit": (math.inf, "clip |u| to this [N·m], > 0 (inf: no limit)", (0.0, math.inf)),
-    "stale_state_timeout": (0.1, "report the plant as gone after this long without a state [s], > 0",
+    "stale_state_timeout": (0.1,
+                            "report the plant as gone after this long without a state [s], > 0",
                             (0.0, 1e6)),
-    "nominal_mass": (0.0022, "plant inertia m̂ [kg·m²] for refusing gains that make the sampled loop "
-                             "unstable, >= 0 (0: no check)", (0.0, 1e3)),
+    "nominal_mass": (0.0022, "plant inertia m̂ [kg·m²] for refusing gains that make the sampled "
+                             "loop unstable, >= 0 (0: no check)", (0.0, 1e3)),
     "sample_period": (0.001, "the plant's sample period T [s] for that check, > 0", (0.0, 0.1)),
     "max_stamp_jump": (1.0, "ignore a state stamped more than this after the last answered one "
                             "[s], > 0: one corrupt far-future stamp must not make every later "
@@ -66,6 +73,7 @@ CHOICES = {"compensation": COMPENSATIONS, "compensation_input": COMPENSATION_INP
 
 class LiveSettings(NamedTuple):
     """What the live parameters become, built and swapped as one (between two samples)."""
+
     controller: PDSVMController
     stale_timeout_ns: int
     max_jump_ns: int
@@ -118,7 +126,7 @@ class ControllerNode(Node):
         return {name: self.get_parameter(name).value for name in LIVE_PARAMETERS}
 
     def _build_settings(self, values: dict) -> LiveSettings:
-        """The settings for `values`, or ValueError saying which value is wrong and why."""
+        """Return the settings for `values`, or ValueError saying which value is wrong and why."""
         for name, choices in CHOICES.items():
             check_choice(name, values[name], choices)
         # both references are built, so a bad value of the inactive one is refused too
@@ -140,9 +148,12 @@ class ControllerNode(Node):
         return LiveSettings(controller, round(stale_timeout * 1e9), round(max_jump * 1e9))
 
     def _check_sampled_loop(self, kp: float, kd: float, mass: float, period: float) -> None:
-        """Refuse gains whose sampled loop is unstable on the nominal inertia (the continuous
-        conditions (19)-(20) only bound them from below); warn when one late command — common
-        in realtime on a loaded machine — would make it so."""
+        """
+        Refuse gains whose sampled loop is unstable on the nominal inertia.
+
+        (The continuous conditions (19)-(20) only bound them from below); warn when one late
+        command — common in realtime on a loaded machine — would make it so.
+        """
         period = check_positive("sample_period", period)
         if not (math.isfinite(mass) and mass >= 0.0):
             raise ValueError(f"nominal_mass must be a finite number >= 0; got {mass}")
@@ -152,9 +163,9 @@ class ControllerNode(Node):
         if radius >= 1.0:
             raise ValueError(
                 f"kp {kp:g} and kd {kd:g} make the sampled loop unstable on nominal_mass {mass:g} "
-                f"kg·m² at sample_period {period:g} s (spectral radius {radius:.4g} >= 1; it needs "
-                f"kd < 2m/T = {2 * mass / period:.4g} and kp < 2kd/T = {2 * kd / period:.4g}); "
-                f"nominal_mass 0 skips this check")
+                f"kg·m² at sample_period {period:g} s (spectral radius {radius:.4g} >= 1; it "
+                f"needs kd < 2m/T = {2 * mass / period:.4g} and kp < 2kd/T = "
+                f"{2 * kd / period:.4g}); nominal_mass 0 skips this check")
         late = sampled_loop_spectral_radius(mass, kp, kd, period, delay_samples=1)
         if late >= 1.0:
             self.get_logger().warn(
@@ -162,8 +173,12 @@ class ControllerNode(Node):
                 f"sample late give spectral radius {late:.4g}")
 
     def _load_model(self, path: str):
-        """The SVR of `path`, loaded once per path (also while compensation is none, so a bad
-        file is refused when it is offered); ModelFileError (a ValueError) names the file."""
+        """
+        Return the SVR of `path`, loaded once per path.
+
+        Also while compensation is none, so a bad file is refused when it is offered;
+        ModelFileError (a ValueError) names the file.
+        """
         if path != self._model_path:
             self._model = SplineSVR.load(path)
             self._model_path = path
@@ -176,7 +191,8 @@ class ControllerNode(Node):
         try:
             settings = self._build_settings(values)
         except (ValueError, TypeError, OSError) as error:
-            self._model, self._model_path = model, model_path  # a failed load keeps the current model
+            # a failed load keeps the current model
+            self._model, self._model_path = model, model_path
             reason = str(error)
             self.get_logger().warn(f"parameters rejected: {reason}")
             return SetParametersResult(successful=False, reason=reason)
@@ -195,13 +211,15 @@ class ControllerNode(Node):
                                       f"{len(msg.velocity)} velocities, expected one each")
         position, velocity = msg.position[0], msg.velocity[0]
         if not (math.isfinite(position) and math.isfinite(velocity)):
-            return self._reject_state("non_finite", stamp, f"position {position}, velocity {velocity}")
+            return self._reject_state("non_finite", stamp,
+                                      f"position {position}, velocity {velocity}")
         last = self._last_stamp_ns
         if last is not None and stamp <= last:
             return self._reject_state("out_of_order", stamp, f"not after the last answered state "
                                       f"{last * 1e-9:.6f} s")
         if last is not None and stamp - last > self._settings.max_jump_ns:
-            return self._reject_state("stamp_jump", stamp, f"{(stamp - last) * 1e-9:.3f} s after the "
+            return self._reject_state("stamp_jump", stamp,
+                                      f"{(stamp - last) * 1e-9:.3f} s after the "
                                       f"last answered state, more than max_stamp_jump")
         if self._reference_origin_ns is None or stamp < self._reference_origin_ns:
             self._reference_origin_ns = stamp
@@ -225,13 +243,18 @@ class ControllerNode(Node):
             self.get_logger().info("state is back, control resumed")
 
     def _publish_analysis(self, stamp, out) -> None:
-        """What the analysis needs, after the command so it does not delay the loop, and each
-        topic only while something subscribes to it."""
-        publish_if_read(self._reference_pub, self._reference_msg, stamp, position=out.reference_position,
+        """
+        Publish what the analysis needs, after the command so it does not delay the loop.
+
+        And each topic only while something subscribes to it.
+        """
+        publish_if_read(self._reference_pub, self._reference_msg, stamp,
+                        position=out.reference_position,
                         velocity=out.reference_velocity, effort=out.reference_acceleration)
         publish_if_read(self._error_pub, self._error_msg, stamp, position=out.position_error,
                         velocity=out.velocity_error)
-        publish_if_read(self._estimate_pub, self._estimate_msg, stamp, velocity=out.compensation_velocity,
+        publish_if_read(self._estimate_pub, self._estimate_msg, stamp,
+                        velocity=out.compensation_velocity,
                         effort=out.friction_estimate)
 
     def _reject_state(self, kind: str, stamp: int, detail: str) -> None:
@@ -240,8 +263,12 @@ class ControllerNode(Node):
                                throttle_duration_sec=1.0)
 
     def _watch_state(self) -> None:
-        """No state for stale_state_timeout: the plant is gone. Say so once; commands have
-        stopped with the states, and a restarted plant (stamps from 0 again) is accepted."""
+        """
+        No state for stale_state_timeout: the plant is gone.
+
+        Say so once; commands have stopped with the states, and a restarted plant (stamps from 0
+        again) is accepted.
+        """
         last, timeout_ns = self._last_state_received_ns, self._settings.stale_timeout_ns
         if self._stale or last is None or time.monotonic_ns() - last <= timeout_ns:
             return
@@ -257,8 +284,9 @@ class ControllerNode(Node):
         figures = {"commands_published": n,
                    "rms_position_error": math.sqrt(self._squared_error_sum / n) if n else math.nan,
                    "max_abs_position_error": self._max_abs_error,
-                   "state": "stale" if self._stale else ("waiting" if self._last_state_received_ns is None
-                                                         else "ok")}
+                   "state": "stale" if self._stale
+                   else ("waiting" if self._last_state_received_ns is None
+                         else "ok")}
         figures.update({f"bad_states_{kind}": count for kind, count in self.bad_states.items()})
         figures.update(self._compute_time.summary("compute"))
         return figures

@@ -1,4 +1,5 @@
-"""The emulated servo hardware: a ServoPlant sampled every T, talking over ROS 2.
+"""
+The emulated servo hardware: a ServoPlant sampled every T, talking over ROS 2.
 
 paced (default) — the plant is the time master: sample k+1 is integrated once the command
 answering sample k has arrived (after `command_timeout` without one: zero torque), never ahead
@@ -32,13 +33,14 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from svm_friction_ros.friction import friction_from_parameters
-from svm_friction_ros.nodes.common import (MicrosecondHistogram, check_choice, declare_loop_parameters,
-                                           describe, diagnostic_status, joint_state, loop_publisher,
-                                           loop_subscription, publish_if_read,
-                                           reduce_timer_slack, run_node, stamp_ns,
-                                           steady_timer, time_msg, write_report)
 from svm_friction_ros.loop_clock import CLOCK_MODES, DeadlineClock, PacedClock
-from svm_friction_ros.plant import DEFAULT_VELOCITY_LIMIT, HardwareOptions, PlantTripped, ServoPlant
+from svm_friction_ros.nodes.common import (check_choice, declare_loop_parameters, describe,
+                                           diagnostic_status, joint_state, loop_publisher,
+                                           loop_subscription, MicrosecondHistogram,
+                                           publish_if_read, reduce_timer_slack, run_node, stamp_ns,
+                                           steady_timer, time_msg, write_report)
+from svm_friction_ros.plant import (DEFAULT_VELOCITY_LIMIT, HardwareOptions, PlantTripped,
+                                    ServoPlant)
 from svm_friction_ros.topics import CLOCK, COMMAND, DIAGNOSTICS, FRICTION, LOOP_TOPICS, STATE
 
 SYSTEMS = ("lugre", "lugre_nominal", "stribeck")
@@ -58,8 +60,11 @@ class ReceivedCommand(NamedTuple):
 
 
 class LoopStatistics:
-    """Per-sample loop figures for a one-second window and for the whole run. Histograms, not
-    sample lists, so memory stays constant over long runs."""
+    """
+    Per-sample loop figures for a one-second window and for the whole run.
+
+    Histograms, not sample lists, so memory stays constant over long runs.
+    """
 
     COUNTERS = ("samples", "commanded", "fresh", "bad_commands", "watchdog_samples",
                 "command_timeouts", "overruns", "command_wait_ns")
@@ -101,8 +106,12 @@ class LoopStatistics:
         self._window["command_wait_ns"] += duration_ns
 
     def restart(self) -> None:
-        """Forget everything so far: the run's figures then cover the controlled part only,
-        not the seconds before a controller connected."""
+        """
+        Forget everything so far.
+
+        The run's figures then cover the controlled part only, not the seconds before a controller
+        connected.
+        """
         self._window, self.total = self._new_window(), self._new_window()
         self.max_command_age_samples = 0
 
@@ -117,23 +126,30 @@ class LoopStatistics:
 
     @staticmethod
     def rates(window: dict, seconds: float, period_s: float) -> dict:
-        """Rate, real-time factor, fresh fraction, the fraction of the time spent waiting for
-        commands, and timing percentiles of a window (or of the run's totals)."""
+        """
+        Return the figures of a window (or of the run's totals).
+
+        Rate, real-time factor, fresh fraction, the fraction of the time spent waiting for
+        commands, and timing percentiles.
+        """
         commanded = window["commanded"]
         rate = window["samples"] / seconds if seconds > 0 else math.nan
         figures = {"achieved_rate_hz": rate, "real_time_factor": rate * period_s,
-                   "fresh_command_fraction": window["fresh"] / commanded if commanded else math.nan,
+                   "fresh_command_fraction": window["fresh"] / commanded if commanded
+                   else math.nan,
                    "command_wait_fraction": window["command_wait_ns"] * 1e-9 / seconds
                    if seconds > 0 else math.nan}
         figures.update(window["jitter"].summary("period_jitter"))
-        figures["period_max_us"] = window["period"].maximum_us if window["period"].count else math.nan
+        figures["period_max_us"] = (window["period"].maximum_us if window["period"].count
+                                    else math.nan)
         figures.update(window["round_trip"].summary("round_trip"))
         return figures
 
     def counters(self) -> dict:
         """Run totals up to the last closed window."""
         counters = {name: self.total[name] for name in self.COUNTERS}
-        counters.update(published=self.published, max_command_age_samples=self.max_command_age_samples)
+        counters.update(published=self.published,
+                        max_command_age_samples=self.max_command_age_samples)
         return counters
 
 
@@ -150,14 +166,16 @@ class PlantNode(Node):
         self._realtime_loop = p("realtime_loop")       # read-only: not looked up per turn
         self._period_ns = round(p("sample_period") * 1e9)
         self._plant = self._build_plant()
-        self._last_sample = round(p("duration") / p("sample_period")) if p("duration") > 0 else None
+        self._last_sample = (round(p("duration") / p("sample_period")) if p("duration") > 0
+                             else None)
         self.finished = Future()
         self.exit_status = 0
 
         self._state_pub = loop_publisher(self, JointState, STATE)
         self._friction_pub = loop_publisher(self, JointState, FRICTION)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS, 10)
-        self._clock_pub = loop_publisher(self, Clock, CLOCK) if self.clock_mode == "paced" else None
+        self._clock_pub = (loop_publisher(self, Clock, CLOCK) if self.clock_mode == "paced"
+                           else None)
         self._command_sub = loop_subscription(self, JointState, COMMAND, self._on_command)
         self._state_msg = joint_state("position", "velocity", "effort")
         self._friction_msg = joint_state("velocity", "effort")
@@ -183,7 +201,8 @@ class PlantNode(Node):
             self.get_logger().info(f"waiting for node {p('start_gate_node')!r} to subscribe to "
                                    + ", ".join(map(self.resolve_topic_name, LOOP_TOPICS)))
         if self.clock_mode == "paced":
-            self.get_logger().info(f"paced: waiting for a controller on {self._command_sub.topic_name}")
+            self.get_logger().info("paced: waiting for a controller on "
+                                   f"{self._command_sub.topic_name}")
         self._start_timer = steady_timer(self, 0.005, self._start_when_ready)
 
     def _start_when_ready(self) -> None:
@@ -216,10 +235,14 @@ class PlantNode(Node):
             self._deadline.start(self._start_ns)
 
     def _start_gate_open(self) -> bool:
-        """True once a node named `start_gate_node` (or `<start_gate_node>_…`, as the recorder's
-        intake node) has subscribed to every loop topic for GATE_SETTLE_S; always true without a
-        gate. The graph shows a subscription before every publisher has matched it (measured: the
-        controller's first ~25 commands missing from a paced bag), hence the settling time."""
+        """
+        Return True once the start gate has subscribed to every loop topic for GATE_SETTLE_S.
+
+        The start gate: a node named `start_gate_node` (or `<start_gate_node>_…`, as the recorder's
+        intake node); always true without a gate. The graph shows a subscription before every
+        publisher has matched it (measured: the controller's first ~25 commands missing from a
+        paced bag), hence the settling time.
+        """
         gate = self._value("start_gate_node")
         if not gate:
             return True
@@ -236,9 +259,12 @@ class PlantNode(Node):
         return now_ns - self._gate_seen_ns >= GATE_SETTLE_S * 1e9
 
     def _controller_connected(self) -> bool:
-        """A node both subscribes to the state and publishes the command topic. Counting each
-        topic alone is not enough: the controller's command publisher exists before its state
-        subscription, and a sample 0 published in between is never answered."""
+        """
+        Return whether a node both subscribes to the state and publishes the command topic.
+
+        Counting each topic alone is not enough: the controller's command publisher exists before
+        its state subscription, and a sample 0 published in between is never answered.
+        """
         commanding = {(i.node_namespace, i.node_name)
                       for i in self.get_publishers_info_by_topic(self._command_sub.topic_name)}
         state_readers = self.get_subscriptions_info_by_topic(self._state_pub.topic_name)
@@ -252,20 +278,22 @@ class PlantNode(Node):
 
     def _declare_parameters(self) -> None:
         system = self.declare_parameter(
-            "system", "lugre", describe("friction law: LuGre (Table 1 columns or nominal) or set-valued "
-                                        "Stribeck (Table 2)",
+            "system", "lugre", describe("friction law: LuGre (Table 1 columns or nominal) or "
+                                        "set-valued Stribeck (Table 2)",
                                         read_only=True, choices=SYSTEMS)).value
         check_choice("system", system, SYSTEMS)
         self.declare_parameter("mass", DEFAULT_MASS[system],
-                               describe("inertia m of (1) [kg·m²]", low=1e-6, high=1e3, read_only=True))
+                               describe("inertia m of (1) [kg·m²]", low=1e-6, high=1e3,
+                                        read_only=True))
         for name, default in friction_from_parameters(system).as_parameters().items():
             self.declare_parameter(f"friction.{name}", default,
-                                   describe(f"{name} of the {system} friction law (_pos: column ẋ > 0, "
-                                            "_neg: ẋ < 0)", read_only=True))
+                                   describe(f"{name} of the {system} friction law (_pos: column ẋ "
+                                            "> 0, _neg: ẋ < 0)", read_only=True))
         read_only = [
             ("hardware.torque_limit", math.inf, "amplifier saturation [N·m] (inf: none)"),
             ("hardware.velocity_limit", DEFAULT_VELOCITY_LIMIT,
-             "the drive trips (the node stops, exit status 1) above this |ẋ| [rad/s] (inf: never)"),
+             "the drive trips (the node stops, exit status 1) above this |ẋ| [rad/s] "
+             "(inf: never)"),
             ("hardware.encoder_resolution", 0.0, "rad per encoder count (0: ideal sensor)"),
             ("hardware.velocity_from_encoder", False, "velocity by differencing encoder counts"),
             ("hardware.position_noise", 0.0, "std of additive position noise [rad]"),
@@ -275,8 +303,9 @@ class PlantNode(Node):
         for name, default, text in read_only:
             self.declare_parameter(name, default, describe(text, read_only=True))
         self.declare_parameter("clock_mode", "paced",
-                               describe("paced (waits for each command, paced by real_time_factor) "
-                                        "or realtime (wall-clock deadlines, stale commands held)",
+                               describe("paced (waits for each command, paced by "
+                                        "real_time_factor) or realtime (wall-clock deadlines, "
+                                        "stale commands held)",
                                         read_only=True, choices=CLOCK_MODES))
         self.declare_parameter("real_time_factor", 1.0,
                                describe("paced: sample time per wall time, at most (0: as fast as "
@@ -284,13 +313,15 @@ class PlantNode(Node):
         self.declare_parameter("sample_period", 0.001,
                                describe("T [s]", low=1e-4, high=0.1, read_only=True))
         self.declare_parameter("watchdog_timeout", 0.02,
-                               describe("realtime: zero torque after this long without a command [s]",
+                               describe("realtime: zero torque after this long without a command "
+                                        "[s]",
                                         low=0.002, high=10.0))
         self.declare_parameter("command_timeout", 1.0,
                                describe("paced: zero torque for a sample whose command has not "
                                         "come after this long [s]", low=0.001, high=60.0))
         self.declare_parameter("duration", 0.0,
-                               describe("stop after this much sample time [s] (0: run until stopped)",
+                               describe("stop after this much sample time [s] (0: run until "
+                                        "stopped)",
                                         low=0.0, high=1e6, read_only=True))
         self.declare_parameter("realtime_loop", "deadline",
                                describe("realtime sample clock: absolute deadlines served by the "
@@ -298,7 +329,8 @@ class PlantNode(Node):
                                         read_only=True, choices=REALTIME_LOOPS))
         self.declare_parameter("realtime_overrun", "skip",
                                describe("deadline clock after a missed period: skip (resume "
-                                        "after the late sample) or catch_up (run the missed samples at once)",
+                                        "after the late sample) or catch_up (run the missed "
+                                        "samples at once)",
                                         read_only=True, choices=OVERRUN_POLICIES))
         self.declare_parameter("start_gate_node", "",
                                describe("start sample 0 only once the node of this name (the "
@@ -313,7 +345,8 @@ class PlantNode(Node):
     def _build_plant(self) -> ServoPlant:
         p = self._value
         system = p("system")
-        overrides = {name: p(f"friction.{name}") for name in friction_from_parameters(system).as_parameters()}
+        overrides = {name: p(f"friction.{name}")
+                     for name in friction_from_parameters(system).as_parameters()}
         hardware = HardwareOptions(torque_limit=p("hardware.torque_limit"),
                                    velocity_limit=p("hardware.velocity_limit"),
                                    encoder_resolution=p("hardware.encoder_resolution"),
@@ -325,22 +358,31 @@ class PlantNode(Node):
                           sample_period=p("sample_period"), hardware=hardware)
 
     def _cache_live_values(self) -> None:
-        """The live parameters, read once per change instead of once per sample. Their ranges
-        (which also refuse NaN) and the read-only flags are enforced by the descriptors."""
+        """
+        Return the live parameters, read once per change instead of once per sample.
+
+        Their ranges (which also refuse NaN) and the read-only flags are enforced by the
+        descriptors.
+        """
         self._watchdog_ns = self._value("watchdog_timeout") * 1e9
         self._command_timeout_ns = self._value("command_timeout") * 1e9
 
     def _on_parameters_set(self, parameters) -> None:
         self._cache_live_values()
         if any(p.name == "real_time_factor" for p in parameters):
-            self._pace.set_real_time_factor(self._value("real_time_factor"), self._plant.sample_index,
+            self._pace.set_real_time_factor(self._value("real_time_factor"),
+                                            self._plant.sample_index,
                                             time.monotonic_ns())
 
     # --- one sample ---------------------------------------------------------------------------
 
     def _publish_sample(self, applied_torque: float) -> None:
-        """State first (the controller waits for it), then the friction truth and the clock,
-        each only while something subscribes to it (they are off the loop's critical path)."""
+        """
+        Publish the state first (the controller waits for it), then the friction truth and clock.
+
+        The friction truth and the clock each only while something subscribes to it (they are off
+        the loop's critical path).
+        """
         plant = self._plant
         stamp = time_msg(self._stamp_origin_ns + plant.sample_index * self._period_ns)
         position, velocity = plant.measure()
@@ -372,20 +414,26 @@ class PlantNode(Node):
         if self._latest is None:
             self.stats.restart()
             self._window_start_ns = received_ns
-            self.get_logger().info(f"first command (for sample {index}): loop statistics start now")
+            self.get_logger().info(
+                f"first command (for sample {index}): loop statistics start now")
         self._latest = ReceivedCommand(index, torque, received_ns)
         newest = self._plant.sample_index
         if not 0 <= newest - index < PUBLISH_TIME_RING:
             return
         self.stats.round_trip(received_ns - self._publish_ns[index % PUBLISH_TIME_RING])
-        if self.clock_mode == "paced" and index == newest and self._answer is None and self._started:
+        if (self.clock_mode == "paced" and index == newest and self._answer is None
+                and self._started):
             self._count_wait(received_ns)
             self._answer = torque
 
     def _count_wait(self, now_ns: int) -> None:
-        """Paced: add the wait for the current sample's command, up to now, to the window (the
-        part before the window started belongs to the window before, or to no statistics)."""
-        since_ns = max(self._publish_ns[self._plant.sample_index % PUBLISH_TIME_RING], self._window_start_ns)
+        """
+        Paced: add the wait for the current sample's command, up to now, to the window.
+
+        The part before the window started belongs to the window before, or to no statistics.
+        """
+        since_ns = max(self._publish_ns[self._plant.sample_index % PUBLISH_TIME_RING],
+                       self._window_start_ns)
         self.stats.waited(max(now_ns - since_ns, 0))
 
     def spin_once(self, executor) -> None:
@@ -400,15 +448,19 @@ class PlantNode(Node):
     # --- paced --------------------------------------------------------------------------------
 
     def _paced_turn(self, executor) -> None:
-        """Wait for the command answering the current sample (zero torque after
-        command_timeout), then for the sample's wall-clock time; then run it. A sample runs only
-        after at least one executor turn since the last, so nothing waiting is ever starved."""
+        """
+        Wait for the command answering the current sample, then for its wall-clock time; run it.
+
+        Zero torque after command_timeout. A sample runs only after at least one executor turn
+        since the last, so nothing waiting is ever starved.
+        """
         now_ns = time.monotonic_ns()
         index = self._plant.sample_index
         if self._answer is None:
             waited_ns = now_ns - self._publish_ns[index % PUBLISH_TIME_RING]
             if waited_ns < self._command_timeout_ns:
-                executor.spin_once(timeout_sec=min(self._command_timeout_ns - waited_ns, 1e8) * 1e-9)
+                executor.spin_once(timeout_sec=min(self._command_timeout_ns - waited_ns, 1e8)
+                                   * 1e-9)
                 return
             self.stats.count("command_timeouts")
             self.get_logger().warn(f"paced: no command for sample {index} within "
@@ -431,10 +483,13 @@ class PlantNode(Node):
     # --- realtime -----------------------------------------------------------------------------
 
     def _deadline_turn(self, executor) -> None:
-        """Serve callbacks (the commands) until the next absolute deadline t0 + k·T, then run
-        the sample. A sample that ends past the following deadline is an overrun (the policy is
-        DeadlineClock's); the executor then still gets one turn before the next sample, so a
-        machine that falls behind keeps answering commands, timers and services."""
+        """
+        Serve callbacks until the next absolute deadline t0 + k·T, then run the sample.
+
+        The callbacks: the commands. A sample that ends past the following deadline is an overrun
+        (the policy is DeadlineClock's); the executor then still gets one turn before the next
+        sample, so a machine that falls behind keeps answering commands, timers and services.
+        """
         remaining_ns = self._deadline.remaining_ns(time.monotonic_ns())
         if remaining_ns > 0:
             executor.spin_once(timeout_sec=remaining_ns * 1e-9)
@@ -468,22 +523,27 @@ class PlantNode(Node):
 
     def _update_watchdog(self, tripped: bool) -> None:
         if tripped and not self._watchdog_tripped:
-            self.get_logger().error(f"watchdog: no command for {self._value('watchdog_timeout'):.3f} s, "
-                                    "torque set to zero")
+            self.get_logger().error("watchdog: no command for "
+                                    f"{self._value('watchdog_timeout'):.3f} s, torque set to zero")
         elif self._watchdog_tripped and not tripped:
             self.get_logger().info("watchdog: commands are back, control resumed")
         self._watchdog_tripped = tripped
 
     def _step(self, torque: float) -> None:
-        """One sample of the emulated servo, then its state published. A tripped drive (over-speed,
-        or dynamics too stiff to integrate: a loop that has run away) stops the node with one
-        error line and exit status 1; the controller then reports the state stale."""
+        """
+        One sample of the emulated servo, then its state published.
+
+        A tripped drive (over-speed, or dynamics too stiff to integrate: a loop that has run away)
+        stops the node with one error line and exit status 1; the controller then reports the state
+        stale.
+        """
         plant = self._plant
         try:
             applied = plant.step(torque)
         except PlantTripped as error:
             self._finish(f"stopping: the emulated servo ran away at sample {plant.sample_index} "
-                         f"(x = {plant.position:.3g} rad, ẋ = {plant.velocity:.3g} rad/s): {error}",
+                         f"(x = {plant.position:.3g} rad, ẋ = {plant.velocity:.3g} rad/s): "
+                         f"{error}",
                          exit_status=1)
             return
         self._publish_sample(applied)
@@ -498,7 +558,8 @@ class PlantNode(Node):
         self._window_start_ns = now_ns
         window = self.stats.roll_window()
         figures = LoopStatistics.rates(window, seconds, self._period_ns * 1e-9)   # the last second
-        figures.update(self.stats.counters())                                      # since the start
+        # since the start
+        figures.update(self.stats.counters())
         run = self.run_figures()
         figures.update(clock_mode=self.clock_mode, sample=self._plant.sample_index,
                        watchdog="tripped" if self._watchdog_tripped else "ok",
@@ -517,7 +578,7 @@ class PlantNode(Node):
         self._diagnostics_pub.publish(array)
 
     def run_figures(self) -> dict:
-        """The whole run's rates and percentiles; the rate is against the wall clock."""
+        """Return the whole run's rates and percentiles; the rate is against the wall clock."""
         elapsed = (time.monotonic_ns() - self._start_ns) * 1e-9 if self._start_ns else 0.0
         return LoopStatistics.rates(self.stats.total, elapsed, self._period_ns * 1e-9)
 

@@ -1,4 +1,5 @@
-"""Player node: replays a bag onto its topics with the recorded timing.
+"""
+Player node: replays a bag onto its topics with the recorded timing.
 
 Messages are published as the raw CDR bytes from the bag (no decoding), in log-time order,
 each at `start + (log_time - first) / rate`, with the QoS the recorded publishers offered
@@ -14,13 +15,13 @@ On a loaded machine `realtime_priority` (SCHED_FIFO) keeps the playback thread o
 """
 from __future__ import annotations
 
+from collections import deque
+from concurrent.futures import Future, TimeoutError as FutureTimeout
 import itertools
 import math
 import sys
 import threading
 import time
-from collections import deque
-from concurrent.futures import Future, TimeoutError as FutureTimeout
 
 import rclpy
 from rclpy.exceptions import InvalidTopicNameException
@@ -31,10 +32,10 @@ from std_srvs.srv import Trigger
 
 from svm_friction_ros.bag import BagError, BagReader, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import message_class, publisher_qos
-from svm_friction_ros.nodes.common import (MicrosecondHistogram, apply_scheduling_or_warn,
-                                            check_report_file, create_or_report, declare_all,
-                                            describe, flush_publishers, init_stoppable, time_msg,
-                                            write_report)
+from svm_friction_ros.nodes.common import (apply_scheduling_or_warn, check_report_file,
+                                           create_or_report, declare_all, describe,
+                                           flush_publishers, init_stoppable, MicrosecondHistogram,
+                                           time_msg, write_report)
 
 CLOCK_TOPIC = "/clock"
 LATENESS_CEILING_US = 1_000_000   # lateness histogram in 1 µs bins up to 1 s (beyond: the max)
@@ -46,14 +47,17 @@ class PlayerConfigError(ValueError):
 
 
 class PlaybackClock:
-    """Bag time ↔ wall time for the playback thread, steered from other threads (services,
-    parameters); thread-safe and free of ROS.
+    """
+    Bag time ↔ wall time for the playback thread, steered from other threads.
+
+    Steered through services and parameters; thread-safe and free of ROS.
 
     Bag time runs at `rate` × wall time from the last anchor (`jump`, a rate change, pause or
     resume). Paused, it stands still: after `resume` it continues from where it stood, so the
     remaining messages keep their recorded spacing (divided by the rate) instead of going out in
     a burst that makes up for the pause. `request_step` (play_next) hands the next message to the
-    caller while paused. `now` is the wall clock in ns (injectable for tests)."""
+    caller while paused. `now` is the wall clock in ns (injectable for tests).
+    """
 
     def __init__(self, rate: float, paused: bool = False, now=time.monotonic_ns):
         self._changed = threading.Condition()
@@ -83,7 +87,7 @@ class PlaybackClock:
         return self._paused
 
     def now(self) -> int:
-        """The current bag time."""
+        """Return the current bag time."""
         with self._changed:
             return self._bag_now()
 
@@ -134,8 +138,11 @@ class PlaybackClock:
             return int(self._now() - self._due_wall(bag_time))
 
     def request_step(self) -> Future | str:
-        """A play_next request for the playback thread, or why there can be none. The Future's
-        result is what was published, or None when the bag had nothing left."""
+        """
+        Make a play_next request for the playback thread; return it, or why there can be none.
+
+        The Future's result is what was published, or None when the bag had nothing left.
+        """
         with self._changed:
             if self._closed:
                 return "playback has ended"
@@ -149,9 +156,13 @@ class PlaybackClock:
             return step
 
     def wait_until(self, bag_time: int | None) -> Future | bool:
-        """Block until `bag_time` is due (True), a play_next request takes it (its Future, to be
-        given the result), or `close` (False). `None` stands for the end of the bag: due at once
-        when playing, never while paused (then only play_next requests come, to answer None)."""
+        """
+        Block until `bag_time` is due (True), a play_next request takes it, or `close` (False).
+
+        A play_next request returns its Future, to be given the result. `None` stands for the end
+        of the bag: due at once when playing, never while paused (then only play_next requests
+        come, to answer None).
+        """
         with self._changed:
             while not self._closed:
                 while self._steps:
@@ -220,7 +231,8 @@ class PlayerNode(Node):
         # rosbag2's player services, private to the node
         for name, handler in (("pause", self._on_pause), ("resume", self._on_resume),
                               ("toggle_paused", self._on_toggle_paused),
-                              ("is_paused", self._on_is_paused), ("play_next", self._on_play_next)):
+                              ("is_paused", self._on_is_paused),
+                              ("play_next", self._on_play_next)):
             self.create_service(Trigger, f"~/{name}", handler)
         self.get_logger().info(f"playing {self._bag.path}: {', '.join(self._topic_publishers)} at "
                                f"rate {p['rate']}{' (paused)' if p['start_paused'] else ''}")
@@ -228,7 +240,8 @@ class PlayerNode(Node):
     def _declare_parameters(self) -> None:
         declarations = [
             ("bag", "", describe("bag folder or .mcap file to play", read_only=True)),
-            ("rate", 1.0, describe("playback speed factor (2 = twice as fast)", low=0.001, high=1000.0)),
+            ("rate", 1.0, describe("playback speed factor (2 = twice as fast)", low=0.001,
+                                   high=1000.0)),
             ("start_offset", 0.0, describe("seconds of the bag to skip", low=0.0, high=1e9,
                                            read_only=True)),
             ("playback_duration", 0.0, describe("seconds of bag time to play from the start "
@@ -237,16 +250,17 @@ class PlayerNode(Node):
             ("start_paused", False, describe("start paused (the resume, toggle_paused and "
                                              "play_next services go on)", read_only=True)),
             ("loop", False, describe("start again at the end", read_only=True)),
-            ("include_regex", ".*", describe("play topics fully matching this regex", read_only=True)),
+            ("include_regex", ".*", describe("play topics fully matching this regex",
+                                             read_only=True)),
             ("exclude_regex", "", describe("never play topics fully matching this regex",
                                            read_only=True)),
-            ("clock_frequency", 0.0, describe("publish /clock from bag time at this many Hz of bag "
-                                              "time (0 = no clock)", low=0.0, high=10000.0,
+            ("clock_frequency", 0.0, describe("publish /clock from bag time at this many Hz of "
+                                              "bag time (0 = no clock)", low=0.0, high=10000.0,
                                               read_only=True)),
             ("queue_depth", 1000, describe("publisher history depth", low=1, high=1_000_000,
                                            integer=True, read_only=True)),
-            ("start_delay", 0.0, describe("seconds to wait before playing (after the subscribers, if "
-                                          "waiting for them: lets new connections settle)",
+            ("start_delay", 0.0, describe("seconds to wait before playing (after the subscribers, "
+                                          "if waiting for them: lets new connections settle)",
                                           low=0.0, high=3600.0, read_only=True)),
             ("wait_for_subscribers", 0, describe(
                 "before playing, wait until every played topic has this many subscribers",
@@ -266,7 +280,7 @@ class PlayerNode(Node):
                 self._timeline.set_rate(float(parameter.value))
                 self.get_logger().info(f"rate {parameter.value}")
 
-    # --- services ---------------------------------------------------------------------------------
+    # --- services -----------------------------------------------------------------------------
 
     def _answer(self, response, success: bool, message: str):
         response.success, response.message = success, message
@@ -291,12 +305,19 @@ class PlayerNode(Node):
         return self._answer(response, True, self._state())
 
     def _on_is_paused(self, _request, response):
-        """success carries the answer (rosbag2's IsPaused has a `paused` field instead)."""
+        """
+        Answer whether playback is paused.
+
+        success carries the answer (rosbag2's IsPaused has a `paused` field instead).
+        """
         return self._answer(response, self._timeline.paused, self._state())
 
     def _on_play_next(self, _request, response):
-        """Blocks this callback until the playback thread has published (it does not need the
-        executor to publish): the answer says what went out."""
+        """
+        Block this callback until the playback thread has published.
+
+        (It does not need the executor to publish): the answer says what went out.
+        """
         step = self._timeline.request_step()
         if isinstance(step, str):
             return self._answer(response, False, step)
@@ -305,13 +326,14 @@ class PlayerNode(Node):
         except FutureTimeout:
             if step.cancel():
                 return self._answer(
-                    response, False, f"playback did not take the request within {PLAY_NEXT_TIMEOUT:.0f} s")
+                    response, False,
+                    f"playback did not take the request within {PLAY_NEXT_TIMEOUT:.0f} s")
             published = step.result(timeout=PLAY_NEXT_TIMEOUT)   # taken meanwhile: publishing
         if published is None:
             return self._answer(response, False, "end of bag")
         return self._answer(response, True, published)
 
-    # --- playback -----------------------------------------------------------------------------------
+    # --- playback -----------------------------------------------------------------------------
 
     def _wait(self, seconds: float) -> bool:
         """Sleep unless stopped; False when stopped."""
@@ -325,15 +347,19 @@ class PlayerNode(Node):
         return True
 
     def play(self) -> None:
-        """The playback loop: once, or until stopped when looping; paused at the end, it stays
-        (play_next answers "end of bag") until resumed or stopped."""
+        """
+        Run the playback loop: once, or until stopped when looping.
+
+        Paused at the end, it stays (play_next answers "end of bag") until resumed or stopped.
+        """
         try:
             if not (self._wait_for_subscribers() and self._wait(self._options["start_delay"])):
                 return
             start = self._bag.start_time + int(self._options["start_offset"] * 1e9)
             duration = int(self._options["playback_duration"] * 1e9)
             end = start + duration + 1 if duration else None    # inclusive, as rosbag2's
-            while self._play_once(start, end) and self._options["loop"] and not self._stop.is_set():
+            while (self._play_once(start, end) and self._options["loop"]
+                   and not self._stop.is_set()):
                 pass
             while isinstance(step := self._timeline.wait_until(None), Future):
                 step.set_result(None)
@@ -341,7 +367,11 @@ class PlayerNode(Node):
             self._timeline.close()
 
     def stop_playback(self) -> None:
-        """Wake the playback thread wherever it waits (it sleeps on the clock, not the stop flag)."""
+        """
+        Wake the playback thread wherever it waits.
+
+        It sleeps on the clock, not the stop flag.
+        """
         self._timeline.close()
 
     def _play_once(self, start: int, end: int | None) -> bool:
@@ -350,7 +380,8 @@ class PlayerNode(Node):
         messages = self._bag.messages(self._topic_publishers, start_time=start, end_time=end)
         first = next(messages, None)
         if first is None:
-            self.get_logger().warning(f"nothing to play after the start offset in {self._bag.path}")
+            self.get_logger().warning(
+                f"nothing to play after the start offset in {self._bag.path}")
             return False
         self._timeline.jump(start)  # after the first chunk is read, so it does not delay the start
         for message in itertools.chain([first], messages):
@@ -373,7 +404,7 @@ class PlayerNode(Node):
         return True
 
     def figures(self, seconds: float) -> dict:
-        """What the run's end reports: messages published and how late they went out."""
+        """Return what the run's end reports: messages published and how late they went out."""
         return {"published": self.published, "duration_s": seconds,
                 **self.lateness.summary("lateness")}
 

@@ -1,4 +1,5 @@
-"""Recorder node: every topic of the graph, as raw CDR, into a rosbag2 MCAP bag.
+"""
+Recorder node: every topic of the graph, as raw CDR, into a rosbag2 MCAP bag.
 
 Topics are found by periodic graph discovery (so ones that appear later are recorded too) and
 filtered by `include_regex` / `exclude_regex`. Each is subscribed with `raw=True` and the QoS
@@ -16,22 +17,22 @@ SIGKILL, `bag_repair <bag>` recovers everything up to the last complete chunk.
 """
 from __future__ import annotations
 
-import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
+import sys
+import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
+import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from svm_friction_ros.bag import DEFAULT_CHUNK_SIZE, BagWriteError, BagWriter, TopicFilter
+from svm_friction_ros.bag import BagWriteError, BagWriter, DEFAULT_CHUNK_SIZE, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import message_class, qos_to_record, subscription_qos
 from svm_friction_ros.bag.writer import COMPRESSIONS
 from svm_friction_ros.nodes.common import (apply_scheduling_or_warn, create_or_report, declare_all,
-                                            describe, init_stoppable, steady_timer)
+                                           describe, init_stoppable, steady_timer)
 
 
 class RecorderConfigError(ValueError):
@@ -56,7 +57,8 @@ class RecorderNode(Node):
         self._declare_parameters()
         p = {name: self.get_parameter(name).value for name in (
             "output", "overwrite", "include_regex", "exclude_regex", "include_hidden_topics",
-            "all_namespaces", "realtime_priority", "chunk_size", "compression", "queue_depth", "discovery_period", "poll_period",
+            "all_namespaces", "realtime_priority", "chunk_size", "compression", "queue_depth",
+            "discovery_period", "poll_period",
             "report_period")}
         self._queue_depth = p["queue_depth"]
         apply_scheduling_or_warn(self, -1, p["realtime_priority"])
@@ -93,10 +95,12 @@ class RecorderNode(Node):
         declarations = [
             ("output", "", describe("bag folder to create (default rosbag2_<date>-<time>)",
                                     read_only=True)),
-            ("overwrite", False, describe("replace an existing bag folder of that name", read_only=True)),
+            ("overwrite", False, describe("replace an existing bag folder of that name",
+                                          read_only=True)),
             ("include_regex", ".*", describe("record topics fully matching this regex (checked at "
                                              "discovery)")),
-            ("exclude_regex", "", describe("never record topics fully matching this regex ('' = none)")),
+            ("exclude_regex", "",
+             describe("never record topics fully matching this regex ('' = none)")),
             ("include_hidden_topics", False, describe("also record hidden topics (a name part "
                                                       "starting with '_')")),
             ("all_namespaces", False, describe("record the topics of every namespace, not only "
@@ -110,8 +114,9 @@ class RecorderNode(Node):
             ("chunk_size", DEFAULT_CHUNK_SIZE, describe(
                 "uncompressed bytes per MCAP chunk: what a SIGKILL can lose at most",
                 low=1024, high=64 * 1024 * 1024, integer=True, read_only=True)),
-            ("compression", "zstd", describe(f"chunk compression: {', '.join(sorted(COMPRESSIONS))}",
-                                             read_only=True)),
+            ("compression", "zstd",
+             describe(f"chunk compression: {', '.join(sorted(COMPRESSIONS))}",
+                      read_only=True)),
             ("queue_depth", 5000, describe("per-topic subscription queue (messages)", low=1,
                                            high=1_000_000, integer=True, read_only=True)),
             ("discovery_period", 0.2, describe("seconds between graph scans for new topics",
@@ -119,8 +124,9 @@ class RecorderNode(Node):
             ("poll_period", 0.01, describe("seconds between takes from the queues; keep "
                                            "queue_depth above rate x poll_period",
                                            low=0.001, high=1.0, read_only=True)),
-            ("report_period", 1.0, describe("seconds between message-count reports on /diagnostics "
-                                            "(0 = none)", low=0.0, high=3600.0, read_only=True)),
+            ("report_period", 1.0, describe("seconds between message-count reports on "
+                                            "/diagnostics (0 = none)",
+                                            low=0.0, high=3600.0, read_only=True)),
         ]
         declare_all(self, declarations)
 
@@ -154,7 +160,8 @@ class RecorderNode(Node):
                 continue
             type_name = types[0]
             if len(types) > 1:
-                self.get_logger().warning(f"{topic} has several types {types}; recording {type_name}")
+                self.get_logger().warning(f"{topic} has several types {types}; recording "
+                                          f"{type_name}")
             try:
                 msg_type = message_class(type_name)
             except LookupError as error:
@@ -188,10 +195,12 @@ class RecorderNode(Node):
     def _publish_counts(self) -> None:
         counts = self.counts()
         status = DiagnosticStatus(
-            level=DiagnosticStatus.OK, name=f"{self.get_fully_qualified_name().lstrip('/')}: recording",
+            level=DiagnosticStatus.OK,
+            name=f"{self.get_fully_qualified_name().lstrip('/')}: recording",
             hardware_id=str(self._writer.bag_dir),
             message=f"{sum(counts.values())} messages on {len(counts)} topics",
-            values=[KeyValue(key=topic, value=str(count)) for topic, count in sorted(counts.items())])
+            values=[KeyValue(key=topic, value=str(count))
+                    for topic, count in sorted(counts.items())])
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics.publish(array)

@@ -1,17 +1,19 @@
-"""Offline trainer: a recorded bag in, an SVR model file and a training report out, then exit.
+"""
+Offline trainer: a recorded bag in, an SVR model file and a training report out, then exit.
 
     ros2 run svm_friction_ros trainer_node --ros-args -p bag:=runs/pd -p model_path:=friction.json
 
-Every parameter can also be given as a plain argument (``trainer_node runs/pd --model-path m.json``),
-which is how the project's commands call it. The fit itself is ROS-free (`training.train`).
+Every parameter can also be given as a plain argument
+(``trainer_node runs/pd --model-path m.json``), which is how the project's commands call it. The
+fit itself is ROS-free (`training.train`).
 """
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 import sys
 import threading
 import time
-from pathlib import Path
 
 import rclpy
 from rclpy.node import Node
@@ -59,7 +61,8 @@ class TrainerNode(Node):
     def __init__(self, overrides: dict):
         # plain arguments go in as overrides, so the descriptors' ranges check them too
         super().__init__("trainer_node", parameter_overrides=[
-            Parameter(name, value=value) for name, value in overrides.items() if value is not None])
+            Parameter(name, value=value) for name, value in overrides.items()
+            if value is not None])
         for name, (default, text, *limits) in PARAMETERS.items():
             low, high = limits[0] if limits else (None, None)
             self.declare_parameter(name, default, describe(text, low=low, high=high,
@@ -84,9 +87,11 @@ class TrainerNode(Node):
             pairs = self.extract_pairs(reader)
         if len(pairs) < 2:
             raise TrainerError(f"{bag}: only {len(pairs)} usable velocity–friction pairs "
-                               f"(source {s['source']}); was the loop running while it was recorded?")
+                               f"(source {s['source']}); was the loop running while it was "
+                               "recorded?")
         self.get_logger().info(f"{len(pairs)} pairs from {bag} ({pairs.source}); fitting "
-                               f"{'all' if s['decimate'] == 1 and not s['bins'] else 'a reduced set'}")
+                               + ("all" if s["decimate"] == 1 and not s["bins"]
+                                  else "a reduced set"))
         with Progress(self.get_logger()):
             model, report = train(pairs, C=s["C"], epsilon=s["epsilon"], bins=s["bins"],
                                   decimate=s["decimate"])
@@ -102,7 +107,8 @@ class TrainerNode(Node):
             return pairs_from_friction(friction.velocity, friction.effort)
         state = read_joint_states(reader, s["state_topic"])
         if s["source"] == "dynamics":
-            return pairs_from_dynamics(state.velocity, state.effort, s["sample_period"], s["inertia"])
+            return pairs_from_dynamics(state.velocity, state.effort, s["sample_period"],
+                                       s["inertia"])
         reference = read_joint_states(reader, s["reference_topic"])
         # the two topics are aligned by their sample stamps
         sample = {stamp: i for i, stamp in enumerate(reference.stamp)}
