@@ -27,7 +27,8 @@ import time
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
 from ros_harness import CONFIG, RosGraph, RosProbe, wait_for  # noqa: E402
 
-from svm_friction_ros.launch import DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE, package_config  # noqa: E402
+from svm_friction_ros.launch import (DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,  # noqa: E402
+                                     package_config)
 
 SYSTEM1 = CONFIG / "system1_lugre.yaml"
 OBSERVER = """

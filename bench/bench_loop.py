@@ -1,10 +1,12 @@
-"""The realtime 1 kHz loop, plant and controller as separate processes, against the naive baseline.
+"""
+The realtime 1 kHz loop, plant and controller as separate processes, against the naive baseline.
 
-Each variant runs the real nodes with system 1's config for --duration seconds of realtime
-samples; the figures come from the plant's end-of-run report (histograms of every sample, so
-exact percentiles) and from psutil (CPU and resident memory per node). Then a paced run as fast
-as possible (real_time_factor 0) gives samples per second. Variants run one after another in the same invocation, so they see
-the same machine load; the ratios to the baseline are what carries over to another machine.
+Each variant runs the real nodes with system 1's config for --duration seconds of realtime samples;
+the figures come from the plant's end-of-run report (histograms of every sample, so exact
+percentiles) and from psutil (CPU and resident memory per node). Then a paced run as fast as
+possible (real_time_factor 0) gives samples per second. Variants run one after another in the same
+invocation, so they see the same machine load; the ratios to the baseline are what carries over to
+another machine.
 
     .venv/bin/python bench/bench_loop.py                 # 30 s per variant
     .venv/bin/python bench/bench_loop.py --duration 60 --variants baseline,fifo --record
@@ -16,15 +18,15 @@ import argparse
 import json
 import math
 import os
+from pathlib import Path
 import random
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 import psutil
 
-from svm_friction_ros.launch import NodeRun, config_file, node_executable, ros_environment
+from svm_friction_ros.launch import config_file, node_executable, NodeRun, ros_environment
 
 # the naive baseline's QoS: best effort, depth 1, on the state and the command (rclpy's overrides)
 BEST_EFFORT = {f"qos_overrides./servo/{topic}.{end}.{policy}": value
@@ -36,7 +38,8 @@ VARIANTS = {
                  {"executor": "single_threaded", "realtime_loop": "ros_timer", **BEST_EFFORT}),
     "events": ("EventsExecutor, deadline clock in the executor's thread, reliable QoS",
                {"executor": "events", "realtime_loop": "deadline"}),
-    "events_timer": ("EventsExecutor, its 1 ms timer as the sample clock (one thread), reliable QoS",
+    "events_timer": ("EventsExecutor, its 1 ms timer as the sample clock (one thread), reliable "
+                     "QoS",
                      {"executor": "events", "realtime_loop": "ros_timer"}),
     "fifo_timer": ("events_timer + SCHED_FIFO 50 for every thread of both nodes",
                    {"executor": "events", "realtime_loop": "ros_timer", "realtime_priority": 50}),
@@ -89,11 +92,13 @@ class Sampler:
             rss, cpu = self.rss[name], self.cpu[name]
             figures[name] = {"cpu_percent": sum(cpu) / len(cpu) if cpu else math.nan,
                              "rss_mb": rss[-1] / 2**20 if rss else math.nan,
-                             "rss_growth_percent": 100.0 * (rss[-1] / rss[0] - 1.0) if len(rss) > 1 else math.nan}
+                             "rss_growth_percent": 100.0 * (rss[-1] / rss[0] - 1.0)
+                             if len(rss) > 1 else math.nan}
         return figures
 
 
-def run_variant(name: str, parameters: dict, duration: float, clock_mode: str, env: dict, out: Path,
+def run_variant(name: str, parameters: dict, duration: float, clock_mode: str, env: dict,
+                out: Path,
                 record: bool) -> dict:
     folder = out / name / clock_mode
     folder.mkdir(parents=True, exist_ok=True)
@@ -104,11 +109,13 @@ def run_variant(name: str, parameters: dict, duration: float, clock_mode: str, e
     try:
         if record:
             runs["recorder_node"] = NodeRun("recorder_node", [
-                node_executable("recorder_node"), "--ros-args", "-p", f"output:={folder / 'bag'}"], env, folder)
+                node_executable("recorder_node"), "--ros-args", "-p", f"output:={folder / 'bag'}"],
+                                            env, folder)
             plant_extra["start_gate_node"] = "recorder_node"
         for node, extra in (("controller_node", {}), ("plant_node", plant_extra)):
             runs[node] = NodeRun(node, [node_executable(node),
-                                        *node_arguments(node, parameters, folder / f"{node}.json", extra)],
+                                        *node_arguments(node, parameters, folder / f"{node}.json",
+                                                        extra)],
                                  env, folder)
         sampler = Sampler(runs)
         started = time.monotonic()
@@ -120,14 +127,19 @@ def run_variant(name: str, parameters: dict, duration: float, clock_mode: str, e
         for node in ("plant_node", "controller_node", "recorder_node"):
             if node in runs:
                 runs[node].stop()
-    result = {"plant": _read(folder / "plant_node.json"), "controller": _read(folder / "controller_node.json"),
+    result = {"plant": _read(folder / "plant_node.json"),
+              "controller": _read(folder / "controller_node.json"),
               "processes": sampler.figures()}
     return result
 
 
 def sleep_floor(seconds: float, priority: int) -> dict:
-    """What the machine allows at all: a bare Python loop (no ROS) sleeping to 1 ms absolute
-    deadlines at the nodes' SCHED_FIFO priority; its lateness bounds any node's jitter."""
+    """
+    Return what the machine allows at all.
+
+    a bare Python loop (no ROS) sleeping to 1 ms absolute deadlines at the nodes' SCHED_FIFO
+    priority; its lateness bounds any node's jitter.
+    """
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except PermissionError:
@@ -180,8 +192,10 @@ def print_table(results: dict, duration: float) -> None:
         print("\nratio to the baseline (lower is better):")
         for name, result in results.items():
             plant = result["plant"]
-            ratios = {label: plant.get(key, math.nan) / base.get(key, math.nan) if base.get(key) else math.nan
-                      for label, key in (("rtt p99", "round_trip_p99_us"), ("jitter p99", "period_jitter_p99_us"))}
+            ratios = {label: plant.get(key, math.nan) / base.get(key, math.nan) if base.get(key)
+                      else math.nan
+                      for label, key in (("rtt p99", "round_trip_p99_us"),
+                                         ("jitter p99", "period_jitter_p99_us"))}
             late = (1 - plant.get("fresh_command_fraction", math.nan)) / max(
                 1 - base.get("fresh_command_fraction", math.nan), 1e-9)
             print(f"  {name:<12} late commands ×{late:.3f}   "
@@ -190,12 +204,15 @@ def print_table(results: dict, duration: float) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--duration", type=float, default=30.0, help="realtime seconds per variant (≥ 30)")
-    parser.add_argument("--variants", default=",".join(VARIANTS), help=f"comma list of {', '.join(VARIANTS)}")
+    parser.add_argument("--duration", type=float, default=30.0,
+                        help="realtime seconds per variant (≥ 30)")
+    parser.add_argument("--variants", default=",".join(VARIANTS),
+                        help=f"comma list of {', '.join(VARIANTS)}")
     parser.add_argument("--paced-duration", type=float, default=10.0,
                         help="sample time of the paced run as fast as possible")
     parser.add_argument("--record", action="store_true", help="run the recorder node too")
-    parser.add_argument("--out", type=Path, help="folder for logs and reports (default: a temp dir)")
+    parser.add_argument("--out", type=Path,
+                        help="folder for logs and reports (default: a temp dir)")
     parser.add_argument("--json", type=Path, help="write all figures here")
     args = parser.parse_args(argv)
     names = [n for n in args.variants.split(",") if n]
@@ -210,20 +227,23 @@ def main(argv=None) -> int:
     for name in names:
         description, parameters = VARIANTS[name]
         print(f"running {name}: {description} ...", flush=True)
-        results[name] = run_variant(name, parameters, args.duration, "realtime", env, out, args.record)
+        results[name] = run_variant(name, parameters, args.duration, "realtime", env, out,
+                                    args.record)
     print("measuring the machine's floor: a bare FIFO sleep loop, 10 s ...", flush=True)
     floor = sleep_floor(10.0, 50)
     print("running paced as fast as possible (fifo parameters) ...", flush=True)
-    paced = run_variant("paced", VARIANTS["fifo"][1], args.paced_duration, "paced", env, out, False)
+    paced = run_variant("paced", VARIANTS["fifo"][1], args.paced_duration, "paced", env, out,
+                        False)
     load_after = os.getloadavg()
     print_table(results, args.duration)
     plant = paced["plant"]
     print(f"\npaced, real_time_factor 0: {plant.get('samples_integrated', 0)} samples at "
           f"{plant.get('achieved_rate_hz', math.nan):.0f} samples/s "
           f"({plant.get('command_timeouts', 0)} timeouts)")
-    print(f"machine floor (bare Python sleep loop, SCHED_FIFO {floor['priority']}, no ROS): lateness "
-          f"p50 {floor['p50_us']:.0f} µs, p99 {floor['p99_us']:.0f} µs, max {floor['max_us']:.0f} µs, "
-          f"{100 * floor['over_1ms_fraction']:.2f} % of wake-ups over 1 ms late")
+    print(f"machine floor (bare Python sleep loop, SCHED_FIFO {floor['priority']}, no ROS): "
+          f"lateness p50 {floor['p50_us']:.0f} µs, p99 {floor['p99_us']:.0f} µs, max "
+          f"{floor['max_us']:.0f} µs, {100 * floor['over_1ms_fraction']:.2f} % of wake-ups over 1 "
+          "ms late")
     print(f"load average {load_before[0]:.2f} → {load_after[0]:.2f} (other work on this machine)")
     if args.json:
         args.json.write_text(json.dumps({"realtime": results, "paced": paced, "floor": floor,

@@ -1,4 +1,5 @@
-"""The paced loop's rate against a naive rclpy ping-pong of the same run, and its cost per sample.
+"""
+The paced loop's rate against a naive rclpy ping-pong of the same run, and its cost per sample.
 
 Three parts, in one invocation, so that every figure sees the same machine:
 
@@ -315,7 +316,8 @@ def role_pong(args) -> int:
 
 
 def role_ping(args) -> int:
-    """Ping: one JointState out, its echo in the callback, then the next.
+    """
+    Ping: one JointState out, its echo in the callback, then the next.
 
     A ping is sent again after 100 ms without an echo (a lost best-effort message).
     """
@@ -380,7 +382,8 @@ def role_ping(args) -> int:
 
 
 def role_peer(args) -> int:
-    """Serve as the other process of the cost measurements.
+    """
+    Serve as the other process of the cost measurements.
 
     One reliable reader for each topic the cost process publishes (two on /bench/two_readers),
     drained by polling the reader queues; and, while someone subscribes to /bench/hop, a JointState
@@ -435,7 +438,8 @@ def _summary_ns(values_ns) -> dict:
 
 
 def ros_free_costs(scale: float) -> dict:
-    """Time ServoPlant.step and PDSVMController.command on the paper's PD run of system 1.
+    """
+    Time ServoPlant.step and PDSVMController.command on the paper's PD run of system 1.
 
     Also filling the seven messages of a sample as the nodes do (reused messages, only values and
     stamps).
@@ -854,7 +858,8 @@ def cost_rows(costs: dict) -> list[tuple[str, dict | None]]:
 
 
 def loop_model(costs: dict) -> dict:
-    """Model the loop's sample from the measured parts (means, µs).
+    """
+    Model the loop's sample from the measured parts (means, µs).
 
     Both nodes on the EventsExecutor, as fast as possible (no empty turns: the plant blocks in
     spin_once until the command comes). The one-way latency covers publish(), the DDS hop, the

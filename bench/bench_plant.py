@@ -25,7 +25,7 @@ PERIOD = 1e-3
 
 
 def timed(run, *args):
-    """(result, seconds) of one call."""
+    """Return (result, seconds) of one call."""
     start = time.perf_counter()
     result = run(*args)
     return result, time.perf_counter() - start
@@ -41,21 +41,23 @@ def plant_positions(mass, friction, samples, tolerance):
 
 
 def euler_positions(samples):
-    """The naive emulator: one explicit Euler step of (1)-(4) per 1 ms sample."""
+    """Return the naive emulator: one explicit Euler step of (1)-(4) per 1 ms sample."""
     x = v = z = 0.0
     positions = [x]
     for k in range(samples):
         torque = ref.paper_pd_torque(k * PERIOD, x, v)
         friction, z_rate = ref.lugre_friction(v, z)
-        x, v, z = x + PERIOD * v, v + PERIOD * (torque - friction) / ref.TABLE1_MASS, z + PERIOD * z_rate
+        x, v, z = (x + PERIOD * v, v + PERIOD * (torque - friction) / ref.TABLE1_MASS,
+                   z + PERIOD * z_rate)
         positions.append(x)
     return np.array(positions)
 
 
 def best_of(repeats, run, *args):
     """
-    The result of ``run(*args)`` and its fastest time over ``repeats`` calls (the machine is
-    shared).
+    Return the result of ``run(*args)`` and its fastest time over ``repeats`` calls.
+
+    (The machine is shared.)
     """
     results = [timed(run, *args) for _ in range(repeats)]
     return results[0][0], min(seconds for _, seconds in results)

@@ -1,5 +1,5 @@
 """
-Are parameter services, the 1 Hz diagnostics and the commands served in every clock mode?
+Whether parameter services, the 1 Hz diagnostics and the commands are served in every clock mode.
 
 The requirement: in every clock mode, with the loop running and with two CPU-bound processes
 competing, a persistent rclpy parameter client gets its answers within 0.2 s at p99 and never
@@ -27,7 +27,8 @@ for the other phase. In each phase:
       call is pending; clients created and discovered once per node start, then one warm-up
       answer) calls /plant_node/get_parameters and /controller_node/get_parameters, each every
       --interval s (a node's next request goes out once its previous one is answered), for
-      --duration s: latency p50/p99/max, calls answered after 1 s, calls given up after --give-up s;
+      --duration s: latency p50/p99/max, calls answered after 1 s, calls given up after
+      --give-up s;
   (b) the real `ros2 param get --no-daemon --timeout 5 /plant_node watchdog_timeout` (the
       venv's ros2 with `source <venv>/opt/ros2-cli/setup.bash`, and the nodes' environment, the
       package's Fast DDS profile included, as the tests' ros2 harness runs it), --cli-repeats
@@ -38,8 +39,9 @@ for the other phase. In each phase:
       0.5 s discovery spins, waiting for discovery and for the answer), and the difference to
       the idle baseline under the same load, of the medians and of the minima (the verb's time
       came out bimodal here, against the idle node too: ~1.6-3.3 s or ~4.4-8 s, so with a few
-      runs the median says mostly which mode dominated; the minimum is the steadier figure). The verb has no timeout on the call itself: a node
-      that is discovered and then never answers keeps it waiting (killed after 30 s here);
+      runs the median says mostly which mode dominated; the minimum is the steadier figure). The
+      verb has no timeout on the call itself: a node that is discovered and then never answers
+      keeps it waiting (killed after 30 s here);
   (c) /diagnostics of plant_node (received by a second node of this process, spun in its own
       thread): the largest gap between consecutive messages, by arrival and by header stamp,
       and the loop's samples/s from the status's `sample` figure.
@@ -146,8 +148,9 @@ def cpu_hogs(processes: Processes) -> list[subprocess.Popen]:
 
 def cli_environment(env: dict) -> dict:
     """
-    The nodes' environment + what `source <venv>/opt/ros2-cli/setup.bash` adds, read back
-    from bash (nothing of it guessed), with AMENT_PREFIX_PATH naming the venv.
+    Return the nodes' environment + what `source <venv>/opt/ros2-cli/setup.bash` adds.
+
+    Read back from bash (nothing of it guessed), with AMENT_PREFIX_PATH naming the venv.
     """
     shell = dict(env, AMENT_PREFIX_PATH=sys.prefix, VIRTUAL_ENV=sys.prefix,
                  PATH=f"{Path(sys.prefix) / 'bin'}{os.pathsep}{env.get('PATH', '')}")
@@ -222,7 +225,7 @@ class NodeWatch:
             time.sleep(0.02)
 
     def __call__(self) -> str | None:
-        """What has exited, or None."""
+        """Return what has exited, or None."""
         if not self.exited:
             return None
         return ", ".join(f"{n} exited (status {code})" for n, (_, code) in self.exited.items())
@@ -295,7 +298,11 @@ class Bench:
                 return
 
     def diagnostics_between(self, start: float, end: float) -> list:
-        """The plant's messages that arrived in [start, end], with the last one before start."""
+        """
+        Return the plant's messages that arrived in [start, end].
+
+        With the last one before start.
+        """
         with self._lock:
             items = list(self.diagnostics)
         before = [d for d in items if d[0] < start][-1:]
@@ -351,10 +358,11 @@ class Bench:
 
     def call_for(self, duration: float, interval: float, give_up: float, stop) -> dict:
         """
-        Each node: a get_parameters request every `interval` s on a fixed grid (the next one
-        once the previous is answered or given up), for `duration` s, or until `stop()` says a
-        node has exited (requests then pending are counted as such, not as given up). Latency =
-        send → the response's future completing in this executor.
+        Each node: a get_parameters request every `interval` s on a fixed grid.
+
+        The next one once the previous is answered or given up; for `duration` s, or until `stop()`
+        says a node has exited (requests then pending are counted as such, not as given up).
+        Latency = send → the response's future completing in this executor.
         """
         from rcl_interfaces.srv import GetParameters
 
@@ -394,7 +402,8 @@ class Bench:
                     s["given_up"] += 1
                 if s["future"] is None and now < end and now >= s["next"]:
                     s["sent"] = now
-                    future = self.clients[node].call_async(GetParameters.Request(names=[QUERY[node]]))
+                    future = self.clients[node].call_async(
+                        GetParameters.Request(names=[QUERY[node]]))
                     s["future"] = future
                     future.add_done_callback(answered(node, now))
                     s["next"] += interval
@@ -429,7 +438,7 @@ class Bench:
 # --- one variant --------------------------------------------------------------------------------
 
 def node_command(variant: str, node: str, report: Path) -> list[str]:
-    """What the main command would start (launch.node_parameters), runs without an end."""
+    """Return what the main command would start (launch.node_parameters), runs without an end."""
     _, clock_mode, factor, priority, _ = VARIANTS[variant]
     args = Namespace(clock_mode=clock_mode, real_time_factor=factor, realtime_priority=priority,
                      duration=0.0, record=False, model=None, compensation_input=None, param=[])
@@ -501,9 +510,10 @@ class VariantNodes:
 def run_variant(variant: str, round_: int, loaded_first: bool, bench: Bench, processes: Processes,
                 env: dict, cli_env: dict, args, folder: Path) -> list[dict]:
     """
-    Start the variant's nodes, measure an unloaded and a loaded phase (in the given order),
-    stop the nodes. A node that exits ends its phase there (what was measured up to then is
-    kept, and the exit recorded); the nodes are then started afresh for the other phase.
+    Start the variant's nodes, measure an unloaded and a loaded phase, stop the nodes.
+
+    The phases in the given order. A node that exits ends its phase there (what was measured up to
+    then is kept, and the exit recorded); the nodes are then started afresh for the other phase.
     """
     # this bench's own output of a former run
     shutil.rmtree(folder, ignore_errors=True)
@@ -558,7 +568,11 @@ def last_error(log: Path) -> str:
 
 
 def logged_monotonic(line: str) -> float:
-    """The time.monotonic() of a ROS log line's `[ERROR] [<system time>] …` stamp (nan if none)."""
+    """
+    Return the time.monotonic() of a ROS log line's `[ERROR] [<system time>] …` stamp.
+
+    Or nan if none.
+    """
     try:
         wall = float(line.split("] [", 1)[1].split("]", 1)[0])
     except (IndexError, ValueError):
@@ -567,7 +581,7 @@ def logged_monotonic(line: str) -> float:
 
 
 def cpu_seconds(runs: dict) -> dict:
-    """user + system CPU seconds of each node process so far (nan once it has exited)."""
+    """Return user + system CPU seconds of each node process so far (nan once it has exited)."""
     figures = {}
     for name, run in runs.items():
         try:
@@ -635,7 +649,7 @@ def diagnostic_figures(items: list, start: float, end: float) -> dict:
 # --- figures ------------------------------------------------------------------------------------
 
 def percentile(values: list[float], q: float) -> float:
-    """Nearest-rank percentile (the p99 of 100 values is the 99th smallest)."""
+    """Return the nearest-rank percentile: the p99 of 100 values is the 99th smallest."""
     if not values:
         return math.nan
     ordered = sorted(values)
@@ -735,7 +749,7 @@ def summarize(phases: list[dict], variants: list[str]) -> dict:
 
 
 def meets(entry: dict) -> dict:
-    """The requirement's three parts, each also failed by a node that exited."""
+    """Return the requirement's three parts, each also failed by a node that exited."""
     up = not entry["exits"]
     client = up and all(n["p99_s"] <= P99_LIMIT and n["max_s"] <= LATE and not n["given_up"]
                         and n["answered"] > 0 for n in entry["nodes"].values())
@@ -905,7 +919,9 @@ def main(argv=None) -> int:
                           "controller max "
                           f"{ms(max(calls['controller_node']['latencies'], default=math.nan))} "
                           "ms, lost "
-                          f"{calls['plant_node']['given_up']}/{calls['controller_node']['given_up']}; ros2 param get {', '.join('%.2f' % c['seconds'] for c in p['cli'])} s; "
+                          f"{calls['plant_node']['given_up']}/"
+                          f"{calls['controller_node']['given_up']}; ros2 param get "
+                          f"{', '.join('%.2f' % c['seconds'] for c in p['cli'])} s; "
                           f"diag gap {p['diagnostics']['gap_max_s']:.2f} s; load "
                           f"{p['loadavg_1min'][-1]:.2f}",
                           flush=True)

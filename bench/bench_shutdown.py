@@ -1,5 +1,5 @@
 """
-How long does a node take to exit on SIGINT while something subscribes to it?
+How long a node takes to exit on SIGINT while something subscribes to it.
 
 A stopping node waits (at most 5 s) until its reliable publishers' last samples are acknowledged,
 so that a recorder gets the end of the run. A reader acknowledges only when the writer sends a
@@ -23,7 +23,8 @@ import time
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
 from ros_harness import CONFIG, RosGraph, RosProbe, wait_for  # noqa: E402
 
-from svm_friction_ros.launch import DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE, package_config  # noqa: E402
+from svm_friction_ros.launch import (DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,  # noqa: E402
+                                     package_config)
 
 NODES = ("plant_node", "controller_node")
 

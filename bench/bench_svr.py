@@ -1,7 +1,9 @@
 """
-SVR benchmark: fit time and peak memory of the sparse primal against the dense dual (OSQP),
-scikit-learn's libsvm (precomputed kernel) with its objective, the OSQP back end and an
-un-whitened state-space form on the same data, and the predict_one latency.
+SVR benchmark: fit time and peak memory, the sparse primal against the alternatives.
+
+Fit time and peak memory of the sparse primal against the dense dual (OSQP), scikit-learn's
+libsvm (precomputed kernel) with its objective, the OSQP back end and an un-whitened state-space
+form on the same data, and the predict_one latency.
 
     .venv/bin/python bench/bench_svr.py                 # 300, 1,000, 20,000, 100,000 samples
     .venv/bin/python bench/bench_svr.py --skip-largest  # without 100,000
@@ -72,15 +74,16 @@ def child(kind, n, solver, backend, trace=False):
     cpu = time.process_time() - c0
     tm_peak = tracemalloc.get_traced_memory()[1] if trace else float("nan")
     tracemalloc.stop()
-    print(json.dumps(dict(kind=kind, n=n, solver=m.solver_, time=wall, cpu=cpu,
-                          objective=m.objective_,
-                          dual_objective=m.dual_objective_, status=m.status_, n_iter=m.n_iter_,
-                          knots=len(m.knots_), rss_delta_mb=rss_mb() - base,
-                          intercept=m.intercept_,
-                          coef_sha=hashlib.sha256(m.dual_coef_.tobytes()).hexdigest()[:16],
-                          max_abs_coef=float(np.max(np.abs(m.dual_coef_))),
-                          tracemalloc_peak_mb=tm_peak / 2 ** 20,
-                          max_resid=m.max_abs_residual_)))
+    print(json.dumps({"kind": kind, "n": n, "solver": m.solver_, "time": wall, "cpu": cpu,
+                      "objective": m.objective_,
+                      "dual_objective": m.dual_objective_, "status": m.status_,
+                      "n_iter": m.n_iter_,
+                      "knots": len(m.knots_), "rss_delta_mb": rss_mb() - base,
+                      "intercept": m.intercept_,
+                      "coef_sha": hashlib.sha256(m.dual_coef_.tobytes()).hexdigest()[:16],
+                      "max_abs_coef": float(np.max(np.abs(m.dual_coef_))),
+                      "tracemalloc_peak_mb": tm_peak / 2 ** 20,
+                      "max_resid": m.max_abs_residual_}))
 
 
 def run_child(kind, n, solver="sparse", backend=None, timeout=900, trace=False, threads=None):
@@ -90,13 +93,14 @@ def run_child(kind, n, solver="sparse", backend=None, timeout=900, trace=False, 
     env = None if threads is None else dict(os.environ, RAYON_NUM_THREADS=str(threads))
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
     if out.returncode != 0:
-        return dict(kind=kind, n=n, solver=f"{solver}/{backend}", error=out.stderr.strip()[-300:])
+        return {"kind": kind, "n": n, "solver": f"{solver}/{backend}",
+                "error": out.stderr.strip()[-300:]}
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def sklearn_reference(v, y):
     """
-    libsvm with the precomputed spline kernel on shifted velocities.
+    Fit libsvm with the precomputed spline kernel on shifted velocities.
 
     Its objective both as the primal (9) of the function it returns and as -(11) of its dual
     coefficients.
@@ -114,13 +118,15 @@ def sklearn_reference(v, y):
     f = model.predict(K)
     norm2 = beta @ h
     primal = 0.5 * norm2 + C * np.maximum(np.abs(f - y) - EPS, 0).sum()
-    return dict(time=wall, primal=primal, dual=-dual)
+    return {"time": wall, "primal": primal, "dual": -dual}
 
 
 def unwhitened_clarabel(v, y):
     """
-    The state-space primal with the increments' precision Q(Δ)⁻¹ (~12/Δ³) in the Hessian
-    instead of whitened variables — the form the module does not use, measured here.
+    Return the state-space primal with the increments' precision in the Hessian.
+
+    The precision Q(Δ)⁻¹ (~12/Δ³) in the Hessian instead of whitened variables — the form the
+    module does not use, measured here.
     """
     import clarabel
     import scipy.sparse as sp
@@ -160,7 +166,7 @@ def unwhitened_clarabel(v, y):
     st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-9
     t0 = time.perf_counter()
     sol = clarabel.DefaultSolver(P, q, A, b, [clarabel.NonnegativeConeT(3 * n)], st).solve()
-    return dict(time=time.perf_counter() - t0, status=str(sol.status), objective=sol.obj_val)
+    return {"time": time.perf_counter() - t0, "status": str(sol.status), "objective": sol.obj_val}
 
 
 def latency(model, n_calls=100_000):
@@ -181,15 +187,16 @@ def latency(model, n_calls=100_000):
 
 def thread_counts(sizes):
     """
-    The Clarabel fits (sparse primal; dense dual with backend="clarabel") in fresh processes
-    with RAYON_NUM_THREADS = 1, 2, 4, 8: time, and whether objective, intercept and dual_coef_
-    are bitwise those of the 1-thread run (else how far apart).
+    Return the Clarabel fits in fresh processes with RAYON_NUM_THREADS = 1, 2, 4, 8.
+
+    Sparse primal; dense dual with backend="clarabel". Time, and whether objective, intercept and
+    dual_coef_ are bitwise those of the 1-thread run (else how far apart).
     """
     print("\n## Clarabel fits against RAYON_NUM_THREADS, fresh process per fit")
     print(f"{'samples':>8} {'solver':<16} {'threads':>7} {'fit s':>7} {'CPU s':>6} "
           f"{'objective':>20} {'bitwise':>7} {'obj rel':>8} {'b diff':>8}")
     cases = [("sparse", None, n) for n in sizes] + [("dense", "clarabel", n)
-                                                     for n in (300, 1000) if n in sizes]
+                                                    for n in (300, 1000) if n in sizes]
     for solver, backend, n in cases:
         first = None
         for t in (1, 2, 4, 8):
@@ -222,7 +229,7 @@ def main():
         return
 
     sizes = [300, 1000] if args.quick else [300, 1000, 20_000] + ([] if args.skip_largest
-                                                                   else [100_000])
+                                                                  else [100_000])
     if args.threads:
         print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start")
         thread_counts(sizes)

@@ -20,19 +20,19 @@ import argparse
 import json
 import math
 import os
+from pathlib import Path
 import random
 import sys
 import threading
 import time
-from pathlib import Path
 
 import psutil
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from svm_friction_ros.launch import (CLOCK_MODES, NodeRun, config_file, node_executable,  # noqa: E402
-                                     ros_environment)
+from svm_friction_ros.launch import (CLOCK_MODES, config_file, node_executable,  # noqa: E402
+                                     NodeRun, ros_environment)
 
 PLANT_KEYS = ("achieved_rate_hz", "period_jitter_p99_us", "period_max_us", "round_trip_p50_us",
               "round_trip_p99_us", "fresh_command_fraction", "watchdog_samples", "published")
@@ -74,8 +74,11 @@ class DiagnosticsListener:
                 self.received[name] = time.monotonic()
 
     def get(self, name: str, max_age: float = 3.0) -> dict:
-        """The node's latest status values, or {} if none came within `max_age` seconds (a node
-        whose 1 Hz diagnostics timer is starved shows as a gap, not as its old figures)."""
+        """
+        Return the node's latest status values, or {} if none came within `max_age` seconds.
+
+        A node whose 1 Hz diagnostics timer is starved shows as a gap, not as its old figures.
+        """
         with self._lock:
             if time.monotonic() - self.received.get(name, -math.inf) > max_age:
                 return {}
@@ -219,7 +222,8 @@ def main(argv=None) -> int:
             runs["recorder_node"].stop()
         listener.close()
 
-    plant_report = json.loads(reports["plant_node"].read_text()) if reports["plant_node"].exists() else {}
+    plant_report = (json.loads(reports["plant_node"].read_text())
+                    if reports["plant_node"].exists() else {})
     controller_report = (json.loads(reports["controller_node"].read_text())
                          if reports["controller_node"].exists() else {})
     bag_figures = recorded_counts(bag)
@@ -249,7 +253,8 @@ def main(argv=None) -> int:
     for name, series in rss.items():
         cpu = [row[f"cpu_{name}"] for row in rows]
         values = [v for v in series if math.isfinite(v)]
-        cpu_percent = 100.0 * (cpu[-1] - cpu[0]) / (rows[-1]["t_s"] - rows[0]["t_s"]) if len(rows) > 1 else math.nan
+        cpu_percent = (100.0 * (cpu[-1] - cpu[0]) / (rows[-1]["t_s"] - rows[0]["t_s"])
+                       if len(rows) > 1 else math.nan)
         print(f"| {name} | {values[0] if values else math.nan:.1f} | "
               f"{values[-1] if values else math.nan:.1f} | {growth(series):+.1f} % | "
               f"{cpu_percent:.0f} |")
@@ -283,7 +288,8 @@ def main(argv=None) -> int:
                "rss_growth_percent": {n: growth(s) for n, s in rss.items()},
                "load_start": load_start, "load_end": load_end}
     (out / "soak_summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
-    ok = not died and lost_total == 0 and bag_figures["gap_free"] and bag_figures["first_sample"] == 0
+    ok = (not died and lost_total == 0 and bag_figures["gap_free"]
+          and bag_figures["first_sample"] == 0)
     print("PASS: nothing lost" if ok else "FAIL: messages lost or a process died")
     return 0 if ok else 1
 
@@ -293,7 +299,8 @@ def format_row(row: dict, header: bool) -> str:
             f"{row['period_jitter_p99_us']:5.0f} µs  rtt p99 {row['round_trip_p99_us']:5.0f} µs  "
             f"fresh {row['fresh_command_fraction']:.3f}  recorded {row['recorded_states']:.0f}  "
             "RSS "
-            f"{row['rss_plant_node']:.0f}/{row['rss_controller_node']:.0f}/{row['rss_recorder_node']:.0f} MB  "
+            f"{row['rss_plant_node']:.0f}/{row['rss_controller_node']:.0f}/"
+            f"{row['rss_recorder_node']:.0f} MB  "
             f"load {row['load']:.1f}")
     return line
 
