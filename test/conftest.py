@@ -5,11 +5,14 @@ import sys
 
 import pytest
 
-from svm_friction_ros.launch import DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE, package_config
-
 sys.path.insert(0, str(Path(__file__).parent))
 
+# the session's colcon build, a fixture of the modules that run the installed package
+from ros2_cli import colcon_install  # noqa: E402, F401
 from ros_harness import RosGraph, RosProbe  # noqa: E402
+
+from svm_friction_ros.launch import (DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,  # noqa: E402
+                                     package_config)
 
 # the test process's own participant (the probe) announces itself as the nodes do
 os.environ.setdefault(FASTDDS_PROFILE_VARIABLE, str(package_config(DISCOVERY_PROFILE)))

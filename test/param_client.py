@@ -16,7 +16,9 @@ from rclpy.parameter import Parameter, parameter_value_to_python
 
 def parameter(name: str, value) -> Parameter:
     """
-    A Parameter whose ROS type follows the Python value; `(Parameter.Type, value)` forces one.
+    Return a Parameter whose ROS type follows the Python value.
+
+    `(Parameter.Type, value)` forces one.
     """
     if isinstance(value, tuple) and len(value) == 2 and isinstance(value[0], Parameter.Type):
         return Parameter(name, value[0], value[1])
@@ -40,7 +42,7 @@ class ParameterClient:
         self.slowest = max(self.slowest, time.monotonic() - started)
         return response
 
-    def set(self, values: dict, timeout: float = 30.0) -> list:
+    def set(self, values: dict, timeout: float = 30.0) -> list:  # noqa: A003 (the API's name)
         request = SetParameters.Request(
             parameters=[parameter(k, v).to_parameter_msg() for k, v in values.items()])
         return list(self._call(self._set, request, timeout).results)

@@ -18,13 +18,13 @@ RTOL, ATOL = 1e-11, 1e-14
 
 
 def paper_pd_torque(t, position, velocity):
-    """u = −kp·e − kd·ė for x_d = sin t (16) without compensation."""
+    """Return u = −kp·e − kd·ė for x_d = sin t (16) without compensation."""
     return -KP * (position - math.sin(t)) - KD * (velocity - math.cos(t))
 
 
 # Table 1: σ0, σ1, and per direction (σ2, α0, α1, α2) for ẋ > 0 and ẋ < 0
-TABLE1 = dict(sigma0=260.0, sigma1=0.6, directional={1: (0.0176, 0.28, 0.06, 0.001),
-                                                      -1: (0.0189, 0.29, 0.04, 0.01)})
+TABLE1 = {"sigma0": 260.0, "sigma1": 0.6, "directional": {1: (0.0176, 0.28, 0.06, 0.001),
+                                                          -1: (0.0189, 0.29, 0.04, 0.01)}}
 
 
 def lugre_friction(v, z, parameters=TABLE1):
@@ -44,8 +44,9 @@ def lugre_rhs(_t, state, torque, parameters):
 
 def lugre_closed_loop(samples, period=1e-3, controller=paper_pd_torque, parameters=TABLE1):
     """
-    States (x, ẋ, z) at every sample of the Table 1 system under ``controller``, integrated by
-    Radau one held-torque sample at a time; an array of shape (samples + 1, 3).
+    States (x, ẋ, z) at every sample of the Table 1 system under ``controller``.
+
+    Integrated by Radau one held-torque sample at a time; an array of shape (samples + 1, 3).
     """
     state = np.zeros(3)
     states = [state]
@@ -58,8 +59,8 @@ def lugre_closed_loop(samples, period=1e-3, controller=paper_pd_torque, paramete
     return np.array(states)
 
 
-TABLE2 = {1: dict(b=0.0828, fs=0.5735, fc=0.3990, vs=0.0688),
-          -1: dict(b=0.0790, fs=0.5123, fc=0.3887, vs=0.0817)}
+TABLE2 = {1: {"b": 0.0828, "fs": 0.5735, "fc": 0.3990, "vs": 0.0688},
+          -1: {"b": 0.0790, "fs": 0.5123, "fc": 0.3887, "vs": 0.0817}}
 
 
 def stribeck_slip_rhs(_t, state, torque, direction):
@@ -127,8 +128,10 @@ class HeldTorqueRun:
 
 def stribeck_hold_torque(state, torque, samples, period):
     """
-    The Table 2 system under one torque held for ``samples`` periods, integrated in one
-    sweep (not sample by sample): slip phases by solve_ivp with a terminal event at ẋ = 0.
+    Return the Table 2 system under one torque held for ``samples`` periods.
+
+    Integrated in one sweep (not sample by sample): slip phases by solve_ivp with a terminal event
+    at ẋ = 0.
     """
     times = np.arange(samples + 1) * period
     positions, velocities = np.empty(samples + 1), np.empty(samples + 1)

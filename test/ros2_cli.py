@@ -1,4 +1,5 @@
-"""The real `ros2` command line on a real `colcon build` of this repository, as a ROS user runs it.
+"""
+The real `ros2` command line on a real `colcon build` of this repository, as a ROS user runs it.
 
 - `colcon_install` (session fixture): one `colcon build` of the repository into a temporary
   workspace per test session, shared by every module that imports the fixture.
@@ -25,25 +26,27 @@ condition with a deadline, not a sleep.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 import functools
 import os
+from pathlib import Path
 import re
 import signal
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
 import pytest
 import yaml
 
-from ros_harness import BIN, REPO, NodeProcess, RosGraph, free_domain_id, isolated_ros_env, wait_for
+from ros_harness import (BIN, free_domain_id, isolated_ros_env, NodeProcess, REPO, RosGraph,
+                         wait_for)
 from svm_friction_ros.launch import FASTDDS_PROFILE_VARIABLE, sourced_environment
 
 PACKAGE = "svm_friction_ros"
 ROS2 = BIN / "ros2"
-ROS2_CLI_PREFIX = Path(sys.prefix) / "opt" / "ros2-cli"     # where ../shared/ros2-cli/install.sh puts it
+# where ../shared/ros2-cli/install.sh puts it
+ROS2_CLI_PREFIX = Path(sys.prefix) / "opt" / "ros2-cli"
 # what the graph takes from isolated_ros_env on top of the sourced environment
 ISOLATION_VARIABLES = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION",
                        "PYTHONUNBUFFERED")
@@ -51,7 +54,8 @@ ISOLATION_VARIABLES = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IM
 # library path and re-executes the interpreter once, marking that it did): a fresh shell has none
 AMENT_VARIABLES = ("AMENT_PREFIX_PATH", "COLCON_PREFIX_PATH", "CMAKE_PREFIX_PATH", "PYTHONPATH",
                    "LD_LIBRARY_PATH", "_ROS_WHEELS_BOOTSTRAP_COMPLETE")
-VERB_TIMEOUT = 30.0      # one `ros2` one-shot process: numpy/rclpy imports on a loaded 2-core machine
+# one `ros2` one-shot process: numpy/rclpy imports on a loaded 2-core machine
+VERB_TIMEOUT = 30.0
 
 
 class Install:
@@ -67,12 +71,16 @@ class Install:
 
     @functools.cached_property
     def environment(self) -> dict:
-        """`source install/setup.bash` + `source <venv>/opt/ros2-cli/setup.bash`, in a shell where
-        the venv is activated (its bin first on PATH) and AMENT_PREFIX_PATH names the venv, the
-        ament prefix of the ROS 2 wheels (see DESIGN.md)."""
+        """
+        Return the environment after sourcing the package's and the ros2 command line's setup.
+
+        `source install/setup.bash` + `source <venv>/opt/ros2-cli/setup.bash`, in a shell where the
+        venv is activated (its bin first on PATH) and AMENT_PREFIX_PATH names the venv, the ament
+        prefix of the ROS 2 wheels (see DESIGN.md).
+        """
         if not (ROS2_CLI_PREFIX / "setup.bash").is_file() or not ROS2.exists():
-            pytest.fail(f"the ros2 command line is not installed in {sys.prefix}: run `make setup` "
-                        f"(../shared/ros2-cli/install.sh {sys.prefix})")
+            pytest.fail(f"the ros2 command line is not installed in {sys.prefix}: run `make "
+                        f"setup` (../shared/ros2-cli/install.sh {sys.prefix})")
         shell = {k: v for k, v in os.environ.items() if k not in AMENT_VARIABLES}
         shell.update(PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", VIRTUAL_ENV=sys.prefix,
                      AMENT_PREFIX_PATH=sys.prefix)
@@ -83,7 +91,8 @@ def colcon_build(workspace: Path) -> Install:
     """`colcon build` of the repository, with build, install and log bases in `workspace`."""
     env = dict(os.environ, AMENT_PREFIX_PATH=sys.prefix)
     result = subprocess.run(
-        [str(BIN / "colcon"), "--log-base", str(workspace / "log"), "build", "--base-paths", str(REPO),
+        [str(BIN / "colcon"), "--log-base", str(workspace / "log"), "build", "--base-paths",
+         str(REPO),
          "--packages-select", PACKAGE, "--build-base", str(workspace / "build"),
          "--install-base", str(workspace / "install")],
         cwd=workspace, env=env, capture_output=True, text=True, timeout=300)
@@ -98,24 +107,30 @@ def _session_install(basetemp: Path) -> Install:
 
 @pytest.fixture(scope="session")
 def colcon_install(tmp_path_factory) -> Install:
-    """One colcon build per test session, whichever module asks first (the cache makes the
-    modules that import this fixture share it)."""
+    """
+    One colcon build per test session, whichever module asks first.
+
+    (The cache makes the modules that import this fixture share it.)
+    """
     basetemp = tmp_path_factory.getbasetemp()
     (basetemp / "colcon").mkdir(exist_ok=True)
     return _session_install(basetemp)
 
 
 class Ros2Process(NodeProcess):
-    """`ros2 <verb> …` as a real process (its own session), output in a log file; signals go to
-    its whole process group, as Ctrl-C in a terminal does."""
+    """
+    `ros2 <verb> …` as a real process (its own session), output in a log file.
+
+    Signals go to its whole process group, as Ctrl-C in a terminal does.
+    """
 
     def __init__(self, args, env: dict, log_dir: Path, ros_args=()):
         super().__init__(str(ROS2), env, log_dir, ros_args=ros_args, args=args)
         self.command = " ".join(["ros2", *map(str, args), *(["--ros-args", *map(str, ros_args)]
-                                                         if ros_args else [])])
+                                                            if ros_args else [])])
 
     def output(self) -> str:
-        """What it printed so far; also after stop() (which closes the log)."""
+        """Return what it printed so far; also after stop() (which closes the log)."""
         if not self._log.closed:
             self._log.flush()
         return self.log_path.read_text(errors="replace")
@@ -125,7 +140,11 @@ class Ros2Process(NodeProcess):
             os.killpg(self.proc.pid, sig)
 
     def exited(self) -> bool:
-        """The group leader has exited (not yet reaped, so its process group id stays ours)."""
+        """
+        Return whether the group leader has exited.
+
+        (Not yet reaped, so its process group id stays ours.)
+        """
         if self.proc.returncode is not None:
             return True
         info = os.waitid(os.P_PID, self.proc.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT)
@@ -135,8 +154,12 @@ class Ros2Process(NodeProcess):
         return not self.exited()
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 15.0) -> int:
-        """SIGINT to the group, SIGKILL to it after `timeout`; then SIGKILL to whatever of the
-        group outlived its leader (a node whose `ros2 run` died), and reap the leader."""
+        """
+        SIGINT to the group, SIGKILL to it after `timeout`.
+
+        Then SIGKILL to whatever of the group outlived its leader (a node whose `ros2 run` died),
+        and reap the leader.
+        """
         if self.proc.returncode is None:
             self.send_signal(sig)
             try:
@@ -144,7 +167,8 @@ class Ros2Process(NodeProcess):
             except TimeoutError:
                 pass
             try:
-                os.killpg(self.proc.pid, signal.SIGKILL)   # the leader, if still there, and stragglers
+                # the leader, if still there, and stragglers
+                os.killpg(self.proc.pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
             self.proc.wait(10)
@@ -158,8 +182,11 @@ class Ros2Process(NodeProcess):
 
 
 class Ros2Graph(RosGraph):
-    """A RosGraph whose processes are `ros2` commands in the sourced environment of an install.
-    Its `domain_id` serves RosProbe as well."""
+    """
+    A RosGraph whose processes are `ros2` commands in the sourced environment of an install.
+
+    Its `domain_id` serves RosProbe as well.
+    """
 
     def __init__(self, install: Install, log_dir: Path, domain_id: int | None = None,
                  daemon: bool = False):
@@ -217,7 +244,8 @@ class Ros2Graph(RosGraph):
 
     def launch(self, launch_file: str, **arguments) -> Ros2Process:
         """`ros2 launch svm_friction_ros <launch_file> name:=value …`."""
-        return self.ros2("launch", PACKAGE, launch_file, *(f"{k}:={v}" for k, v in arguments.items()))
+        return self.ros2("launch", PACKAGE, launch_file,
+                         *(f"{k}:={v}" for k, v in arguments.items()))
 
     # --- one-shot verbs -------------------------------------------------------------------------
 
@@ -230,49 +258,65 @@ class Ros2Graph(RosGraph):
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             out, err = proc.communicate()
-            return subprocess.CompletedProcess(proc.args, None, out, err + f"\n(killed after {timeout} s)")
+            return subprocess.CompletedProcess(proc.args, None, out,
+                                               err + f"\n(killed after {timeout} s)")
         return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
     def until(self, args, accept, timeout: float, what: str):
-        """Run `ros2 <args>` again until `accept(result)` is truthy; its value, or TimeoutError
-        with the last attempt's output."""
+        """
+        Run `ros2 <args>` again until `accept(result)` is truthy.
+
+        Its value, or TimeoutError with the last attempt's output.
+        """
         self._wait_for_daemon()
         deadline = time.monotonic() + timeout
         while True:
-            result = self.verb(*args, timeout=min(VERB_TIMEOUT, max(deadline - time.monotonic(), 5.0)))
+            result = self.verb(*args, timeout=min(VERB_TIMEOUT,
+                                                  max(deadline - time.monotonic(), 5.0)))
             value = result.returncode == 0 and accept(result)
             if value:
                 return value
             if time.monotonic() >= deadline:
                 raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}; last "
-                                   f"`ros2 {' '.join(map(str, args))}` (exit {result.returncode}):\n"
-                                   f"{result.stdout}{result.stderr}")
+                                   f"`ros2 {' '.join(map(str, args))}` (exit "
+                                   f"{result.returncode}):\n{result.stdout}{result.stderr}")
 
     def node_list(self, expected, timeout: float = 30.0) -> list[str]:
         """`ros2 node list`, until every name of `expected` is in it."""
         def listed(result):
             names = result.stdout.split()
             return names if set(expected) <= set(names) else None
-        return self.until(["node", "list", *self._daemon_flag], listed, timeout, f"{sorted(expected)} listed")
+        return self.until(["node", "list", *self._daemon_flag], listed, timeout,
+                          f"{sorted(expected)} listed")
 
     def param_get(self, node: str, name: str, timeout: float = 30.0) -> str:
-        """`ros2 param get <node> <name>` → its printed value (e.g. 'Double value is: 5.0' → '5.0')."""
+        """
+        Return `ros2 param get <node> <name>` → its printed value.
+
+        E.g. 'Double value is: 5.0' → '5.0'.
+        """
         def value(result):
             match = re.match(r"^\w+ values? (?:is|are): (.*)$", result.stdout.strip())
             return match and match.group(1)
-        return self.until(["param", "get", *self._daemon_flag, node, name, "--timeout", "5"], value, timeout,
+        return self.until(["param", "get", *self._daemon_flag, node, name, "--timeout", "5"],
+                          value, timeout,
                           f"`ros2 param get {node} {name}`")
 
     def concurrently(self, *calls):
-        """Several one-shot verbs at once, e.g. `concurrently(lambda: g.param_get(...), ...)`: each
-        is its own process that mostly waits (its node's discovery, the service), so on a loaded
-        machine two `ros2 param get` take about as long as one. Their results, in order."""
+        """
+        Run several one-shot verbs at once.
+
+        E.g. `concurrently(lambda: g.param_get(...), ...)`. Each is its own process that mostly
+        waits (its node's discovery, the service), so on a loaded machine two `ros2 param get` take
+        about as long as one. Their results, in order.
+        """
         with ThreadPoolExecutor(len(calls)) as pool:
             return [future.result() for future in [pool.submit(call) for call in calls]]
 
     def param_set(self, node: str, name: str, value, timeout: float = 30.0) -> str:
         """`ros2 param set <node> <name> <value>`; its output (raises unless it succeeded)."""
-        return self.until(["param", "set", *self._daemon_flag, node, name, str(value), "--timeout", "5"],
+        return self.until(["param", "set", *self._daemon_flag, node, name, str(value), "--timeout",
+                           "5"],
                           lambda r: "Set parameter successful" in r.stdout and r.stdout, timeout,
                           f"`ros2 param set {node} {name} {value}`")
 
@@ -281,14 +325,16 @@ class Ros2Graph(RosGraph):
         def parameters(result):
             dump = yaml.safe_load(result.stdout) if result.stdout.strip() else None
             return isinstance(dump, dict) and dump.get(node, {}).get("ros__parameters")
-        return self.until(["param", "dump", *self._daemon_flag, node, "--timeout", "5"], parameters,
+        return self.until(["param", "dump", *self._daemon_flag, node, "--timeout", "5"],
+                          parameters,
                           timeout, f"`ros2 param dump {node}`")
 
     def topic_hz(self, topic: str, timeout: float = 30.0) -> float:
         """`ros2 topic hz <topic>` until it prints its first 'average rate:' line; that rate."""
         hz = self.ros2("topic", "hz", topic)
         try:
-            rate = wait_for(lambda: re.search(r"average rate: ([0-9.eE+-]+)", hz.output()), timeout,
+            rate = wait_for(lambda: re.search(r"average rate: ([0-9.eE+-]+)", hz.output()),
+                            timeout,
                             interval=0.1, what=f"`ros2 topic hz {topic}` printing a rate")
             return float(rate.group(1))
         finally:

@@ -1,18 +1,19 @@
-"""Real node processes for ROS tests: isolated domain, localhost discovery, deadlines, clean-up.
+"""
+Real node processes for ROS tests: isolated domain, localhost discovery, deadlines, clean-up.
 
 Every ROS test starts the package's console scripts as separate processes (never mocks), waits on
 conditions with a deadline (never fixed sleeps as the assertion), and leaves no process behind.
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 import os
+from pathlib import Path
 import random
 import signal
 import subprocess
 import sys
 import time
-from contextlib import contextmanager
-from pathlib import Path
 
 from svm_friction_ros.launch import ros_environment
 
@@ -22,27 +23,35 @@ BIN = Path(sys.executable).parent
 
 
 def isolated_ros_env(domain_id: int) -> dict:
-    """Environment for a test graph: its own domain, discovery limited to this host, the
-    package's Fast DDS profile — the main command's environment, with Fast DDS forced."""
+    """
+    Environment for a test graph.
+
+    Its own domain, discovery limited to this host, the package's Fast DDS profile — the main
+    command's environment, with Fast DDS forced.
+    """
     env = ros_environment(domain_id, "localhost")
     env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
     return env
 
 
 def free_domain_id() -> int:
-    """A domain id unlikely to be in use by a concurrent test run (pid-salted random)."""
+    """Return a domain id unlikely to be in use by a concurrent test run (pid-salted random)."""
     rng = random.Random(os.getpid() * 7919 + time.monotonic_ns())
     return rng.randint(1, 100)
 
 
 def private_domain_id() -> int:
-    """A domain outside free_domain_id's 1..100, for graphs whose exact message counts no other
-    test's loop may talk into (101..149; the soak bench uses 150..230)."""
+    """
+    Return a domain outside free_domain_id's 1..100.
+
+    For graphs whose exact message counts no other test's loop may talk into (101..149; the soak
+    bench uses 150..230).
+    """
     return random.Random().randint(101, 149)
 
 
 def stamp_ns(msg) -> int:
-    """A message's header stamp in nanoseconds (the plant's sample time k·T)."""
+    """Return a message's header stamp in nanoseconds (the plant's sample time k·T)."""
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
@@ -56,7 +65,7 @@ def latest_status(diagnostics, prefix: str):
 
 
 def latest_values(diagnostics, prefix: str) -> dict | None:
-    """The key/values of that status, or None before it was received."""
+    """Return the key/values of that status, or None before it was received."""
     status = latest_status(diagnostics, prefix)
     return status[2] if status else None
 
@@ -73,8 +82,11 @@ def wait_for(condition, timeout: float, interval: float = 0.02, what: str = "con
 
 
 class NodeProcess:
-    """One console-script node started as a real process with `--ros-args`; output kept in a log file.
-    `executable` is a console script of this venv, or a path (as `ros2 run` resolves one)."""
+    """
+    One console-script node started as a real process with `--ros-args`; output kept in a log file.
+
+    `executable` is a console script of this venv, or a path (as `ros2 run` resolves one).
+    """
 
     def __init__(self, executable: str, env: dict, log_dir: Path, ros_args=(), args=()):
         self.name = Path(executable).name
@@ -98,7 +110,7 @@ class NodeProcess:
             self.proc.send_signal(sig)
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
-        """Ask the node to stop (SIGINT by default), escalate to SIGKILL after `timeout`."""
+        """Ask the node to stop, with SIGINT by default; escalate to SIGKILL after `timeout`."""
         if self.alive():
             self.proc.send_signal(sig)
             try:
@@ -146,7 +158,11 @@ def _ros_arg_value(value) -> str:
 
 @contextmanager
 def graph_with_probe(log_dir: Path, probe_name: str, domain_id: int | None = None):
-    """A RosGraph and a RosProbe on it, both closed afterwards (for module-scoped fixtures)."""
+    """
+    Yield a RosGraph and a RosProbe on it, both closed afterwards.
+
+    For module-scoped fixtures.
+    """
     graph = RosGraph(log_dir, domain_id)
     probe = RosProbe(graph, probe_name)
     try:
@@ -156,15 +172,19 @@ def graph_with_probe(log_dir: Path, probe_name: str, domain_id: int | None = Non
         graph.close()
 
 
-# the one timeout of every spin of the probe's executors [s]: short, so conditions are checked often
+# the one timeout of every spin of the probe's executors [s]: short, so conditions are checked
+# often
 SPIN_STEP = 0.01
 
 
 class RosProbe:
-    """An in-test rclpy node on the graph's domain, for subscribing, plus a second node with its
-    own executor for service calls: an executor seconds behind three 1 kHz subscriptions never
-    got to its clients' responses (measured with two CPU-bound processes on the 2 cores: every
-    parameter call timed out), while a separate one answered in 0.01-0.07 s."""
+    """
+    An in-test rclpy node on the graph's domain, for subscribing.
+
+    Plus a second node with its own executor for service calls: an executor seconds behind three
+    1 kHz subscriptions never got to its clients' responses (measured with two CPU-bound processes
+    on the 2 cores: every parameter call timed out), while a separate one answered in 0.01-0.07 s.
+    """
 
     def __init__(self, graph: RosGraph, name: str = "test_probe"):
         import rclpy
@@ -181,10 +201,14 @@ class RosProbe:
         self.service_executor = SingleThreadedExecutor(context=self.context)
         self.service_executor.add_node(self.service_node)
 
-    def spin_until(self, condition, timeout: float, what: str = "condition", interval: float = 0.05):
-        """Receive until `condition()` is truthy, checking it every `interval` seconds: a check
-        that scans thousands of kept 1 kHz messages after every single callback would leave the
-        probe ever further behind the loop (measured: a reader queue overwritten that way)."""
+    def spin_until(self, condition, timeout: float, what: str = "condition",
+                   interval: float = 0.05):
+        """
+        Receive until `condition()` is truthy, checking it every `interval` seconds.
+
+        a check that scans thousands of kept 1 kHz messages after every single callback would leave
+        the probe ever further behind the loop (measured: a reader queue overwritten that way).
+        """
         deadline = time.monotonic() + timeout
         while True:
             value = condition()
@@ -207,21 +231,26 @@ class RosProbe:
         return received
 
     def call(self, client, request, timeout: float, resend_after: float = 2.0):
-        """Call a service of `service_node` and return the first response. While none has come,
-        the request is sent again every `resend_after` seconds (a request sent right after the
-        service is discovered can be lost before the server's response path is matched), and
-        every request stays pending: a late answer still counts. Only for idempotent requests."""
+        """
+        Call a service of `service_node` and return the first response.
+
+        While none has come, the request is sent again every `resend_after` seconds (a request sent
+        right after the service is discovered can be lost before the server's response path is
+        matched), and every request stays pending: a late answer still counts. Only for idempotent
+        requests.
+        """
         deadline = time.monotonic() + timeout
         self.wait_for_service(client, timeout)
         futures = []
         while time.monotonic() < deadline:
             futures.append(client.call_async(request))
             answered = lambda: next((f for f in futures if f.done()), None)  # noqa: E731
-            done = self._spin_services_until(answered, min(deadline, time.monotonic() + resend_after))
+            done = self._spin_services_until(answered,
+                                             min(deadline, time.monotonic() + resend_after))
             if done:
                 return done.result()
-        raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {client.srv_name} response "
-                           f"({len(futures)} requests sent)")
+        raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {client.srv_name} "
+                           f"response ({len(futures)} requests sent)")
 
     def wait_for_service(self, client, timeout: float) -> None:
         if not self._spin_services_until(client.service_is_ready, time.monotonic() + timeout):
@@ -233,7 +262,11 @@ class RosProbe:
         return value or condition()
 
     def set_parameters(self, node_name: str, values: dict, timeout: float = 10.0):
-        """Set parameters through the node's standard `set_parameters` service; returns the results."""
+        """
+        Set parameters through the node's standard `set_parameters` service.
+
+        Returns the results.
+        """
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
 

@@ -16,20 +16,24 @@ from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import LuGreFriction
 from svm_friction_ros.plant import ServoPlant
 from svm_friction_ros.reference import SineReference
-from svm_friction_ros.simulation import Trajectory, simulate
+from svm_friction_ros.simulation import simulate, Trajectory
 from svm_friction_ros.topics import in_namespace
 
 PERIOD_NS = 1_000_000
 
 
 def paper_pd_run(duration: float) -> Trajectory:
-    """The paper's system 1 under PD alone (kp = 5, kd = 1, x_d = sin t)."""
+    """Return the paper's system 1 under PD alone (kp = 5, kd = 1, x_d = sin t)."""
     return simulate(ServoPlant(0.0022, LuGreFriction.table1()),
                     PDSVMController(5.0, 1.0, SineReference()), duration)
 
 
 def topic_rows(run: Trajectory, k: int) -> dict:
-    """What each topic carries for sample k, as in the topic table (position, velocity, effort)."""
+    """
+    Return what each topic carries for sample k, as in the topic table.
+
+    Position, velocity, effort.
+    """
     applied = run.applied_torque[k - 1] if k else 0.0
     return {
         "/servo/state": (run.measured_position[k], run.measured_velocity[k], applied),

@@ -85,7 +85,7 @@ STATE = st.one_of(
     st.tuples(st.just("new"), st.lists(NON_FINITE, min_size=1, max_size=1),
               st.lists(FINITE, min_size=1, max_size=1)),                       # NaN / inf position
     st.tuples(st.just("new"), st.lists(FINITE, max_size=3).filter(lambda v: len(v) != 1),
-              st.lists(FINITE, max_size=3)),                                   # empty / wrong length
+              st.lists(FINITE, max_size=3)),                                 # empty / wrong length
     st.tuples(st.just("new"), st.lists(FINITE, min_size=1, max_size=1),
               st.lists(FINITE, max_size=3).filter(lambda v: len(v) != 1)),
     st.tuples(st.sampled_from(["same", "older", "zero", "future"]),
@@ -138,7 +138,8 @@ class ControllerUnderTest:
             self.probe.spin_until(lambda: self.counts_reported() == expected, timeout,
                                   "the predicted counts in /diagnostics")
         except TimeoutError:
-            raise AssertionError(f"/diagnostics {self.counts_reported()}, predicted {expected}") from None
+            raise AssertionError(
+                f"/diagnostics {self.counts_reported()}, predicted {expected}") from None
 
 
 @pytest.fixture(scope="module")
@@ -152,7 +153,8 @@ def controller(tmp_path_factory):
           phases=[Phase.explicit, Phase.reuse, Phase.generate, Phase.shrink],
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(sequence=st.lists(STATE, min_size=1, max_size=25))
-def test_every_bad_state_is_counted_and_only_good_ones_get_their_exact_torque(controller, sequence):
+def test_every_bad_state_is_counted_and_only_good_ones_get_their_exact_torque(controller,
+                                                                              sequence):
     for when, position, velocity in sequence:
         controller.send(when, position, velocity)
     controller.wait_until_reported()
@@ -208,15 +210,17 @@ def test_bad_commands_are_applied_as_zero_torque_counted_and_logged_throttled(tm
         diagnostics = probe.collect(DiagnosticArray, "/diagnostics")
         # the watchdog far out: any zero torque seen below comes from the bad commands themselves
         plant = graph.start("plant_node", SYSTEM1, params={"clock_mode": "realtime",
-                                                            "watchdog_timeout": 5.0})
+                                                           "watchdog_timeout": 5.0})
         publisher = probe.node.create_publisher(JointState, "/servo/command", RELIABLE)
         probe.spin_until(lambda: publisher.get_subscription_count() > 0 and states, STARTUP,
                          "plant up")
 
         def answer(effort, samples, every=1):
             """
-            Answer the newest state with `effort` at most once every `every` plant samples
-            and every `every` ms, until `samples` more of the plant's states have come. Paced by
+            Answer the newest state with `effort` at most once every `every` plant samples and ms.
+
+            At most once every `every` plant samples and every `every` ms, until `samples` more
+            of the plant's states have come. Paced by
             the plant's samples, not by wall time alone: on a loaded machine the realtime plant
             falls far short of 1 kHz (measured: 250-600 Hz with other suites running); commands
             at a wall-clock pace then overflow its keep-last-10 command queue, and a stretch of
@@ -279,8 +283,9 @@ def test_bad_commands_are_applied_as_zero_torque_counted_and_logged_throttled(tm
         try:
             values = probe.spin_until(reported, 10.0, "bad commands counted")
         except TimeoutError:
+            bad_counted = (latest_values(diagnostics, "plant_node") or {}).get("bad_commands")
             raise AssertionError(f"sent {bad_sent} bad commands, /diagnostics says "
-                                 f"{(latest_values(diagnostics, 'plant_node') or {}).get('bad_commands')}")
+                                 f"{bad_counted}")
         print(f"plant: {bad_sent} bad commands sent, {values['bad_commands']} counted")
         assert int(values["bad_commands"]) <= bad_sent
         assert int(values["watchdog_samples"]) == 0 and values["watchdog"] == "ok"
@@ -295,5 +300,6 @@ def test_bad_commands_are_applied_as_zero_torque_counted_and_logged_throttled(tm
 def test_warnings_name_what_was_wrong(controller):
     lines = [line for line in controller.node.output().splitlines() if " ignored (" in line]
     assert lines and all(re.search(r"ignored "
-                                   r"\((wrong_length|non_finite|out_of_order|stamp_jump|non_finite_torque)\)",
+                                   r"\((wrong_length|non_finite|out_of_order|stamp_jump|"
+                                   r"non_finite_torque)\)",
                                    line) for line in lines)

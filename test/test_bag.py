@@ -35,7 +35,11 @@ def joint_state(k: int) -> JointState:
 
 
 def write_bag(bag_dir, count=3000, chunk_size=4096, compression="zstd", **options):
-    """A bag of `count` JointStates at 1 kHz on /servo/state and every 10th on /servo/friction."""
+    """
+    Return a bag of `count` JointStates at 1 kHz on /servo/state.
+
+    And every 10th on /servo/friction.
+    """
     with BagWriter(bag_dir, chunk_size=chunk_size, compression=compression, **options) as writer:
         state = writer.add_topic("/servo/state", TYPE, [RELIABLE], "RIHS01_" + "ab" * 32)
         friction = writer.add_topic("/servo/friction", TYPE, [RELIABLE])
@@ -86,7 +90,8 @@ def test_mcap_and_ros2_decoder_read_every_message_with_crc_checks(bag):
         assert (state.header.stamp.sec, state.header.stamp.nanosec) == (k // 1000,
                                                                         (k % 1000) * 1_000_000)
     channel = next(c for c in summary.channels.values() if c.topic == "/servo/state")
-    assert channel.message_encoding == "cdr" and channel.metadata["topic_type_hash"].startswith("RIHS01_")
+    assert (channel.message_encoding == "cdr"
+            and channel.metadata["topic_type_hash"].startswith("RIHS01_"))
     assert load_qos_profiles(channel.metadata["offered_qos_profiles"]) == [RELIABLE]
 
 
@@ -117,8 +122,8 @@ def test_metadata_yaml_is_rosbag2_jazzy_version_9(bag):
 def test_reader_api_gives_topics_messages_and_joint_state_arrays(bag):
     with BagReader(bag) as reader:
         assert reader.verify() == reader.message_count == 3300
-        assert {n: t.message_count for n, t in reader.topics.items()} == {"/servo/state": 3000,
-                                                                         "/servo/friction": 300}
+        assert {n: t.message_count for n, t in reader.topics.items()} == {
+            "/servo/state": 3000, "/servo/friction": 300}
         assert reader.duration == pytest.approx(2.999)
         window = list(reader.messages(["/servo/state"], start_time=START_NS + 1_000_000_000,
                                       end_time=START_NS + 1_010_000_000))
@@ -271,7 +276,8 @@ def test_repair_command_reports_in_one_line_without_traceback(tmp_path, bag):
     refused = subprocess.run([str(BIN / "bag_repair"), str(empty)], capture_output=True, text=True,
                              timeout=60)
     assert refused.returncode == 1 and "Traceback" not in refused.stderr
-    assert refused.stderr.strip() == f"bag_repair: {empty / 'empty_0.mcap'}: not an MCAP file (EndOfFile)"
+    assert (refused.stderr.strip() == f"bag_repair: {empty / 'empty_0.mcap'}: not an MCAP file "
+                                      "(EndOfFile)")
     assert (empty / "empty_0.mcap").exists()  # restored as it was
 
 

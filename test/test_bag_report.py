@@ -4,14 +4,14 @@ Reports from bags.
 The run read back from a bag is the run that was recorded, aligned by sample stamps however the
 messages arrived; the table matches the metrics of the runs.
 """
+from pathlib import Path
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-from simulated_bags import paper_pd_run, write_run_bag
 
+from simulated_bags import paper_pd_run, write_run_bag
 from svm_friction_ros.bag.reader import BagError
 from svm_friction_ros.bag_report import trajectory_from_bag, write_report
 from svm_friction_ros.metrics import compute_metrics, read_metrics_csv
@@ -68,7 +68,8 @@ def test_report_of_two_bags_has_figures_and_the_runs_metrics(run, tmp_path):
     expected = compute_metrics(run, "first", window)
     assert rows["first"].rms_position_error == pytest.approx(expected.rms_position_error,
                                                              rel=1e-12)
-    assert rows["second"].peak_torque == pytest.approx(compute_metrics(other, "x", window).peak_torque)
+    assert rows["second"].peak_torque == pytest.approx(
+        compute_metrics(other, "x", window).peak_torque)
 
 
 def test_the_table_window_is_clipped_to_the_shortest_run(run, tmp_path):

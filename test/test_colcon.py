@@ -11,14 +11,15 @@ import sys
 import pytest
 from sensor_msgs.msg import JointState
 
-from ros2_cli import colcon_install, PACKAGE  # noqa: F401 (the session's colcon build, a fixture)
+# colcon_install (the session's colcon build, a fixture) comes from conftest.py
+from ros2_cli import PACKAGE
 
 NODES = ("plant_node", "controller_node")
 
 
 @pytest.fixture(scope="module")
 def install_prefix(colcon_install):
-    """The package's prefix in the session's `colcon build` (test/ros2_cli.py)."""
+    """Return the package's prefix in the session's `colcon build` (test/ros2_cli.py)."""
     return colcon_install.prefix
 
 

@@ -62,8 +62,8 @@ def test_staircase_is_c2_visits_both_directions_and_respects_its_bounds():
     _finite_difference_check(ref, np.linspace(0.01, ref.duration - 0.01, 113))
 
 
-@pytest.mark.parametrize("bad", [dict(levels=()), dict(levels=(0.0,)), dict(dwell=0.0),
-                                 dict(transition=-1.0), dict(levels=(float("nan"),))])
+@pytest.mark.parametrize("bad", [{"levels": ()}, {"levels": (0.0,)}, {"dwell": 0.0},
+                                 {"transition": -1.0}, {"levels": (float("nan"),)}])
 def test_staircase_rejects_bad_parameters(bad):
     with pytest.raises(ValueError):
         VelocityStaircase(**bad)

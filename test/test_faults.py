@@ -1,4 +1,5 @@
-"""Faults of a running graph that test_nodes.py and test_recorder.py do not already show.
+"""
+Faults of a running graph that test_nodes.py and test_recorder.py do not already show.
 
 (The watchdog after a controller SIGKILL, a restarted controller tracking again, and the
 controller reporting a killed plant are in test_nodes.py; recorder SIGINT/SIGTERM and SIGKILL
@@ -16,16 +17,15 @@ against a test publisher in test_recorder.py.)
 from __future__ import annotations
 
 import json
-import math
+from pathlib import Path
 import re
 import signal
 import subprocess
 import time
-from pathlib import Path
 
+from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 
 from param_client import ParameterClient
@@ -44,7 +44,7 @@ def recorder_counts(diagnostics) -> dict:
 
 
 def states_per_chunk(damaged: Path, topic: str) -> int:
-    """The most messages of `topic` that one complete chunk of the killed recording held."""
+    """Return the most messages of `topic` that one complete chunk of the killed recording held."""
     from mcap.records import Channel, Chunk, Message
     from mcap.stream_reader import StreamReader, breakup_chunk
 
@@ -56,7 +56,8 @@ def states_per_chunk(damaged: Path, topic: str) -> int:
                     channel_ids.add(record.id)
                 if isinstance(record, Chunk):
                     inner = breakup_chunk(record, validate_crc=True)
-                    channel_ids |= {r.id for r in inner if isinstance(r, Channel) and r.topic == topic}
+                    channel_ids |= {r.id for r in inner if isinstance(r, Channel)
+                                    and r.topic == topic}
                     most = max(most, sum(isinstance(r, Message) and r.channel_id in channel_ids
                                          for r in inner))
         except Exception:   # the killed end of the file
@@ -68,11 +69,14 @@ def states_per_chunk(damaged: Path, topic: str) -> int:
 
 def test_recorder_sigkill_mid_run_loses_at_most_one_chunk_of_the_plants_samples(
         ros_graph, ros_probe, tmp_path):
-    """The plant starts once the recorder subscribes (its start gate). After 2 s of the loop the
-    plant is stopped cleanly, so that "published by the kill" is the plant's own exact count (its
-    report), on a loaded machine too; once the recorder reports it has taken every one of them,
-    it is SIGKILLed with its current chunk still open. The repaired bag must end at most one
-    chunk short of what the plant published."""
+    """
+    The plant starts once the recorder subscribes (its start gate).
+
+    After 2 s of the loop the plant is stopped cleanly, so that "published by the kill" is the
+    plant's own exact count (its report), on a loaded machine too; once the recorder reports it has
+    taken every one of them, it is SIGKILLed with its current chunk still open. The repaired bag
+    must end at most one chunk short of what the plant published.
+    """
     from svm_friction_ros.bag import BagReader, read_joint_states
 
     chunk_size = 16 * 1024
@@ -85,7 +89,8 @@ def test_recorder_sigkill_mid_run_loses_at_most_one_chunk_of_the_plants_samples(
     ros_graph.start("controller_node", SYSTEM1)
     plant = ros_graph.start("plant_node", SYSTEM1, params={"report_file": str(report),
                                                            "start_gate_node": "recorder_node"})
-    ros_probe.spin_until(lambda: recorder_counts(diagnostics).get("/servo/state", 0) > 2000, STARTUP,
+    ros_probe.spin_until(lambda: recorder_counts(diagnostics).get("/servo/state", 0) > 2000,
+                         STARTUP,
                          "2 s of the loop recorded")
     assert plant.stop() == 0
     published = json.loads(report.read_text())["published"]
@@ -165,7 +170,8 @@ def test_bad_model_files_are_refused_and_the_running_model_stays_in_use(
             m.effort[0] == model.predict_one(m.velocity[0]) for m in new[-count:]) and new
 
     ros_probe.spin_until(lambda: estimates_follow_the_model(0) and
-                         any(m.effort[0] != 0.0 for m in estimates[-50:]), 10.0, "f̂ from the model")
+                         any(m.effort[0] != 0.0 for m in estimates[-50:]), 10.0,
+                         "f̂ from the model")
     for kind, path in bad_model_files(good_model, tmp_path).items():
         results = client.set({"model_path": str(path)})
         assert not results[0].successful, f"{kind} model accepted"
@@ -188,7 +194,8 @@ def unwritable_places(tmp_path: Path) -> dict:
 
 @pytest.mark.parametrize("place", ["under_a_file", "in_proc"])
 def test_trainer_refuses_an_unwritable_model_folder_before_reading_the_bag(tmp_path, place):
-    bag = write_run_bag(tmp_path / "bag", paper_pd_run(0.5), topics=("/servo/state", "/servo/friction"))
+    bag = write_run_bag(tmp_path / "bag", paper_pd_run(0.5),
+                        topics=("/servo/state", "/servo/friction"))
     model_path = unwritable_places(tmp_path)[place] / "model.json"
     started = time.monotonic()
     done = subprocess.run([str(BIN / "trainer_node"), str(bag), "--model-path", str(model_path)],
@@ -202,7 +209,7 @@ def test_trainer_refuses_an_unwritable_model_folder_before_reading_the_bag(tmp_p
 
 
 def assert_refused_at_start(process, *texts: str) -> None:
-    """The node exits by itself with status 1, its output says `texts`, and no traceback."""
+    """Assert the node exits by itself with status 1, its output says `texts`, and no traceback."""
     wait_for(lambda: not process.alive(), STARTUP, what=f"{process.name} to refuse to start")
     assert process.proc.returncode == 1
     output = process.output()
@@ -240,11 +247,15 @@ def test_recorder_refuses_a_bag_folder_in_proc(ros_graph):
 
 # --- a loop that runs away ---------------------------------------------------------------------
 
-def test_a_runaway_loop_stops_the_plant_with_one_error_and_the_controller_notices(ros_graph, ros_probe):
-    """kd above 2m/T with the sampled-loop check switched off (nominal_mass 0): the emulated
-    servo's velocity grows ×1.2 per sample. The drive trips on over-speed
-    (hardware.velocity_limit) within the first second of sample time — one error line, exit
-    status 1, no traceback — and the controller reports the state stale."""
+def test_a_runaway_loop_stops_the_plant_with_one_error_and_the_controller_notices(ros_graph,
+                                                                                  ros_probe):
+    """
+    Run with kd above 2m/T with the sampled-loop check switched off (nominal_mass 0).
+
+    The emulated servo's velocity grows ×1.2 per sample. The drive trips on over-speed
+    (hardware.velocity_limit) within the first second of sample time — one error line, exit status
+    1, no traceback — and the controller reports the state stale.
+    """
     diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
     controller = ros_graph.start("controller_node", SYSTEM1, params={
         "use_sim_time": True, "nominal_mass": 0.0, "kd": 5.0})
@@ -257,7 +268,8 @@ def test_a_runaway_loop_stops_the_plant_with_one_error_and_the_controller_notice
     assert len(errors) == 1, errors
     tripped_at = int(re.search(r"ran away at sample (\d+)", errors[0]).group(1))
     assert tripped_at < 1000, errors[0]
-    ros_probe.spin_until(lambda: any(s.name.startswith("controller_node") and s.message.startswith("stale")
+    ros_probe.spin_until(lambda: any(s.name.startswith("controller_node")
+                                     and s.message.startswith("stale")
                                      for a in diagnostics[-3:] for s in a.status), 10.0,
                          "the controller reporting stale state")
     assert controller.alive()

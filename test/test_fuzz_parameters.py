@@ -25,7 +25,6 @@ from param_client import ParameterClient
 from ros_harness import CONFIG, graph_with_probe, private_domain_id
 
 
-
 SYSTEM1 = CONFIG / "system1_lugre.yaml"
 STARTUP = 30.0
 
@@ -61,9 +60,11 @@ def unknown_choice(choices):
 POSITIVE_CONTROLLER = ["kp", "kd", "reference.frequency", "stale_state_timeout", "max_stamp_jump",
                        "sample_period", "reference.dwell", "reference.transition"]
 FINITE_CONTROLLER = ["reference.amplitude", "reference.offset", "nominal_mass"]
-CHOICE_CONTROLLER = {"compensation": ("none", "svm"), "compensation_input": ("measured", "desired"),
+CHOICE_CONTROLLER = {"compensation": ("none", "svm"),
+                     "compensation_input": ("measured", "desired"),
                      "reference.type": ("sine", "staircase")}
-READ_ONLY_CONTROLLER = {"executor": TEXT, "qos_overrides./servo/state.subscription.reliability": TEXT,
+READ_ONLY_CONTROLLER = {"executor": TEXT,
+                        "qos_overrides./servo/state.subscription.reliability": TEXT,
                         "cpu": st.integers(-1, 1023), "report_file": TEXT}
 
 # plant_node: three live, ranged parameters; all others read-only
@@ -75,23 +76,26 @@ READ_ONLY_PLANT = {"system": st.sampled_from(["lugre", "stribeck", "lugre_nomina
                    "sample_period": st.floats(1e-4, 0.1), "duration": st.floats(0.0, 1e6),
                    "realtime_loop": st.sampled_from(["deadline_thread", "ros_timer"]),
                    "executor": st.sampled_from(["events", "single_threaded"]),
-                   "qos_overrides./servo/state.publisher.reliability": st.sampled_from(["reliable",
-                                                                                        "best_effort"]),
-                   "hardware.torque_limit": st.floats(0.1, 10.0), "hardware.seed": st.integers(0, 99),
+                   "qos_overrides./servo/state.publisher.reliability":
+                       st.sampled_from(["reliable", "best_effort"]),
+                   "hardware.torque_limit": st.floats(0.1, 10.0),
+                   "hardware.seed": st.integers(0, 99),
                    "cpu": st.integers(-1, 1023), "report_file": TEXT}
 
 
 def out_of_range(low, high):
     """
-    Outside [low, high] by more than rclpy's relative tolerance at the edges (1e-6: values
-    that close to a bound count as on it).
+    Outside [low, high] by more than rclpy's relative tolerance at the edges.
+
+    (1e-6: values that close to a bound count as on it.)
     """
     if low > 0.0:
         below = st.one_of(NOT_POSITIVE, st.floats(min_value=0.0, max_value=low * (1 - 1e-5),
                                                   exclude_min=True))
     else:                                     # 0 itself is allowed (real_time_factor)
         below = st.floats(min_value=-1.7e308, max_value=-1e-5)
-    return st.one_of(below, NON_FINITE, HUGE, st.floats(min_value=high * (1 + 1e-5), max_value=1.7e308))
+    return st.one_of(below, NON_FINITE, HUGE,
+                     st.floats(min_value=high * (1 + 1e-5), max_value=1.7e308))
 
 
 def controller_bad_value():
@@ -208,7 +212,8 @@ def test_bad_controller_parameter_sets_are_refused_and_the_loop_runs_on(loop, da
 @FUZZ
 @given(data=st.data())
 def test_bad_plant_parameter_sets_are_refused_and_the_loop_runs_on(loop, data):
-    pairs = data.draw(st.lists(st.one_of(plant_bad_value(), unknown_name(loop.declared["plant_node"])),
+    pairs = data.draw(st.lists(st.one_of(plant_bad_value(),
+                                         unknown_name(loop.declared["plant_node"])),
                                min_size=1, max_size=3, unique_by=lambda p: p[0]))
     check_refused(loop, "plant_node", dict(pairs))
 

@@ -1,5 +1,7 @@
 """
-Training pairs from logs: each source recovers a known friction law from signals built with it.
+Training pairs from logs.
+
+Each source recovers a known friction law from signals built with it.
 """
 import numpy as np
 import pytest
@@ -12,7 +14,11 @@ M = 0.0022
 
 
 def friction_law(v):
-    """A smooth stand-in friction with a steep region near zero (not the code under test)."""
+    """
+    Return a smooth stand-in friction with a steep region near zero.
+
+    Not the code under test.
+    """
     return 0.3 * np.tanh(v / 0.05) + 0.02 * v
 
 

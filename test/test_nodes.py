@@ -1,15 +1,19 @@
-"""Plant and controller as real processes on an isolated ROS graph: the loop, live parameters,
-paced determinism and command timeout, the realtime watchdog and the plant going away."""
+"""
+Plant and controller as real processes on an isolated ROS graph.
+
+The loop, live parameters, paced determinism and command timeout, the realtime watchdog and the
+plant going away.
+"""
 import json
 import math
 import signal
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 import pytest
-import yaml
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+import yaml
 
 from ros_harness import CONFIG, latest_status, latest_values, stamp_ns, wait_for
 from svm_friction_ros.control import PDSVMController
@@ -19,7 +23,7 @@ from svm_friction_ros.plant import ServoPlant
 from svm_friction_ros.reference import SineReference
 from svm_friction_ros.simulation import simulate
 from svm_friction_ros.svr import SplineSVR
-from svm_friction_ros.topics import LOOP_TOPICS, in_namespace
+from svm_friction_ros.topics import in_namespace, LOOP_TOPICS
 
 SYSTEM1 = CONFIG / "system1_lugre.yaml"
 STARTUP = 30.0   # node processes import numpy, scipy and rclpy on a shared, loaded machine
@@ -39,29 +43,39 @@ def by_stamp(messages) -> dict:
 
 
 def law_holds(commands, errors, kp, kd, after_ns=-1) -> int:
-    """Number of samples after `after_ns` where u = −kp·e − kd·ė (no compensation, no limit)."""
+    """
+    Return the number of samples after `after_ns` where u = −kp·e − kd·ė.
+
+    No compensation, no limit.
+    """
     errors = by_stamp(errors)
     matched = 0
     for stamp, command in by_stamp(commands).items():
         if stamp > after_ns and stamp in errors:
             e, de = errors[stamp].position[0], errors[stamp].velocity[0]
-            if abs(command.effort[0] - (-kp * e - kd * de)) <= 1e-12 * max(1.0, abs(command.effort[0])):
+            if abs(command.effort[0] - (-kp * e - kd * de)) <= 1e-12 * max(1.0,
+                                                                           abs(command.effort[0])):
                 matched += 1
     return matched
 
 
 def start_loop(ros_graph, ros_probe, plant_params, gains=PAPER_GAINS):
-    """Plant and controller of system 1, with the probe listening to the loop; returns the
-    processes, the topics' message lists and the controller's gains."""
+    """
+    Plant and controller of system 1, with the probe listening to the loop.
+
+    Returns the processes, the topics' message lists and the controller's gains.
+    """
     topics = {name: ros_probe.collect(JointState, topic, PROBE_DEPTH) for name, topic in
-              (("state", "/servo/state"), ("command", "/servo/command"), ("error", "/controller/error"))}
+              (("state", "/servo/state"), ("command", "/servo/command"),
+               ("error", "/controller/error"))}
     topics["diagnostics"] = ros_probe.collect(DiagnosticArray, "/diagnostics")
     nodes = {"controller": ros_graph.start("controller_node", SYSTEM1, params=gains),
              "plant": ros_graph.start("plant_node", SYSTEM1, params=plant_params)}
     # the probe, a participant that exists before the nodes, often learns of the plant ~3.5 s
     # late (bench/bench_discovery.py), long after the loop runs: wait until it receives every
     # loop stream, not only until the loop runs
-    ros_probe.spin_until(lambda: len(topics["command"]) > 200 and topics["state"] and topics["error"],
+    ros_probe.spin_until(lambda: len(topics["command"]) > 200 and topics["state"]
+                         and topics["error"],
                          STARTUP, "commands flowing and the probe receiving every loop topic")
     return nodes, topics, gains
 
@@ -79,18 +93,23 @@ def any_loop(request, ros_graph, ros_probe):
 
 def test_state_and_command_flow(any_loop, ros_probe):
     nodes, topics, _ = any_loop
-    ros_probe.spin_until(lambda: latest_status(topics["diagnostics"], "plant_node"), 5.0, "plant diagnostics")
+    ros_probe.spin_until(lambda: latest_status(topics["diagnostics"], "plant_node"), 5.0,
+                         "plant diagnostics")
     # the probe falls behind three 1 kHz topics at different paces: wait until the commands it has
     # taken reach the states it has kept
-    ros_probe.spin_until(lambda: len(set(by_stamp(topics["command"])) & set(by_stamp(topics["state"])))
-                         > 100, 10.0, "commands answering states the probe saw")
+    ros_probe.spin_until(lambda: len(set(by_stamp(topics["command"]))
+                                     & set(by_stamp(topics["state"]))) > 100,
+                         10.0, "commands answering states the probe saw")
     states, commands = by_stamp(topics["state"]), by_stamp(topics["command"])
     assert all(stamp % 1_000_000 == 0 for stamp in states)          # sample time k·T
-    assert all(stamp % 1_000_000 == 0 for stamp in commands)        # commands carry a state's stamp
+    # commands carry a state's stamp
+    assert all(stamp % 1_000_000 == 0 for stamp in commands)
     assert all(math.isfinite(c.effort[0]) for c in commands.values())
     level, _, values = latest_status(topics["diagnostics"], "plant_node")
-    for key in ("achieved_rate_hz", "real_time_factor", "period_jitter_p99_us", "fresh_command_fraction",
-                "command_wait_fraction", "round_trip_p99_us", "published", "watchdog", "bad_commands",
+    for key in ("achieved_rate_hz", "real_time_factor", "period_jitter_p99_us",
+                "fresh_command_fraction",
+                "command_wait_fraction", "round_trip_p99_us", "published", "watchdog",
+                "bad_commands",
                 "command_timeouts", "run_real_time_factor"):
         assert key in values
     assert float(values["achieved_rate_hz"]) > 0 and float(values["real_time_factor"]) > 0
@@ -108,7 +127,8 @@ def test_kp_change_at_runtime_changes_the_torque_as_the_law_says(any_loop, ros_p
     results = ros_probe.set_parameters("controller_node", {"kp": 2 * kp})
     assert results[0].successful, results[0].reason
     changed_at = max(by_stamp(topics["command"]))
-    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 2 * kp, kd, changed_at) > 50,
+    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 2 * kp, kd,
+                                           changed_at) > 50,
                          10.0, f"u = −{2 * kp}e − {kd}ė after the change")
     assert ros_probe.get_parameters("controller_node", ["kp"])["kp"] == 2 * kp
 
@@ -150,9 +170,11 @@ def test_nominal_mass_zero_switches_the_sampled_loop_check_off(ros_graph, ros_pr
 
 def test_bad_plant_parameter_is_rejected_and_the_loop_keeps_running(ros_graph, ros_probe):
     states = ros_probe.collect(JointState, "/servo/state")
-    ros_graph.start("plant_node", SYSTEM1, params={"clock_mode": "realtime"})   # runs without a controller
+    # runs without a controller
+    ros_graph.start("plant_node", SYSTEM1, params={"clock_mode": "realtime"})
     ros_probe.spin_until(lambda: len(states) > 10, STARTUP, "plant publishing")
-    for values in ({"watchdog_timeout": math.nan}, {"watchdog_timeout": -1.0}, {"system": "stribeck"},
+    for values in ({"watchdog_timeout": math.nan}, {"watchdog_timeout": -1.0},
+                   {"system": "stribeck"},
                    {"mass": 1.0}, {"real_time_factor": -1.0}, {"command_timeout": 0.0},
                    {"clock_mode": "paced"}, {"hardware.velocity_limit": 1.0}):
         results = ros_probe.set_parameters("plant_node", values)
@@ -165,7 +187,7 @@ def test_bad_plant_parameter_is_rejected_and_the_loop_keeps_running(ros_graph, r
 
 @pytest.mark.parametrize("real_time_factor", [1.0, 0.0])
 def test_paced_run_equals_the_offline_simulation_at_every_sample(ros_graph, ros_probe, tmp_path,
-                                                                  real_time_factor):
+                                                                 real_time_factor):
     """The default clock: every command fresh, so the run is the offline closed loop exactly."""
     duration = 2.0
     reliable = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
@@ -174,7 +196,8 @@ def test_paced_run_equals_the_offline_simulation_at_every_sample(ros_graph, ros_
         ros_probe.collect(JointState, in_namespace(topic), reliable)
     ros_graph.start("controller_node", SYSTEM1, params={"use_sim_time": True})
     plant = ros_graph.start("plant_node", SYSTEM1, params={
-        "duration": duration, "start_gate_node": "test_probe", "real_time_factor": real_time_factor,
+        "duration": duration, "start_gate_node": "test_probe",
+        "real_time_factor": real_time_factor,
         "report_file": str(tmp_path / "plant.json")})
     n = round(duration / 1e-3)
     ros_probe.spin_until(lambda: len(states) > n, 60.0, f"{n + 1} paced samples")
@@ -188,7 +211,8 @@ def test_paced_run_equals_the_offline_simulation_at_every_sample(ros_graph, ros_
     velocity = np.array([m.velocity[0] for m in received[:n]])
     np.testing.assert_allclose(position, offline.position, rtol=0, atol=1e-9)
     np.testing.assert_allclose(velocity, offline.velocity, rtol=0, atol=1e-9)
-    applied = np.array([m.effort[0] for m in received[1:n + 1]])  # torque over the sample that ended
+    # torque over the sample that ended
+    applied = np.array([m.effort[0] for m in received[1:n + 1]])
     np.testing.assert_allclose(applied, offline.applied_torque, rtol=0, atol=1e-9)
     report = json.loads((tmp_path / "plant.json").read_text())
     assert report["command_timeouts"] == 0 and report["fresh_command_fraction"] == 1.0
@@ -206,9 +230,12 @@ def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes
     nodes["controller"].stop(signal.SIGKILL)
 
     def held_then_zeroed():
-        """Sample time from the last command's torque first applied to the torque zeroed: each
-        command of a tracking loop differs, so the run of equal torques before the zero is the
-        time the plant held the dead controller's last command."""
+        """
+        Sample time from the last command's torque first applied to the torque zeroed.
+
+        Each command of a tracking loop differs, so the run of equal torques before the zero is the
+        time the plant held the dead controller's last command.
+        """
         states = sorted(by_stamp(topics["state"]).items())
         for i in range(len(states) - 1, 0, -1):
             if states[i][1].effort[0] == 0.0 and states[i - 1][1].effort[0] != 0.0:
@@ -224,7 +251,8 @@ def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes
 
     restarted_at = max(by_stamp(topics["state"]))
     ros_graph.start("controller_node", SYSTEM1, params=gains)
-    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], gains["kp"], gains["kd"],
+    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], gains["kp"],
+                                           gains["kd"],
                                            restarted_at) > 100,
                          STARTUP, "a restarted controller tracking")
     ros_probe.spin_until(lambda: [s for s in by_stamp(topics["state"]).items()
@@ -233,14 +261,19 @@ def test_watchdog_zeroes_the_torque_when_the_controller_dies_and_control_resumes
     # the plant's status is the watchdog's state when it publishes (1 Hz): on a loaded machine a
     # restarted controller's commands can still be late for some seconds (seen in CI: the
     # watchdog tripping about once a second for more than 5 s), so this waits as long as start-up
-    ros_probe.spin_until(lambda: latest_status(topics["diagnostics"], "plant_node")[0] == DiagnosticStatus.OK,
+    ros_probe.spin_until(lambda: latest_status(topics["diagnostics"],
+                                               "plant_node")[0] == DiagnosticStatus.OK,
                          STARTUP, "plant diagnostics back to OK")
 
 
 def test_paced_plant_applies_zero_torque_after_the_command_timeout_and_control_resumes(
         ros_graph, ros_probe):
-    """A controller that stops answering: each sample then waits command_timeout and runs with
-    zero torque; the plant keeps answering its services; a restarted controller takes over."""
+    """
+    A controller that stops answering.
+
+    Each sample then waits command_timeout and runs with zero torque; the plant keeps answering its
+    services; a restarted controller takes over.
+    """
     nodes, topics, _ = start_loop(ros_graph, ros_probe, {"command_timeout": 0.2})
     nodes["controller"].stop(signal.SIGKILL)
     killed_at = max(by_stamp(topics["command"]))
@@ -256,7 +289,8 @@ def test_paced_plant_applies_zero_torque_after_the_command_timeout_and_control_r
 
     restarted_at = max(by_stamp(topics["state"]))
     ros_graph.start("controller_node", SYSTEM1)
-    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 5.0, 1.0, restarted_at) > 100,
+    ros_probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 5.0, 1.0,
+                                           restarted_at) > 100,
                          STARTUP, "a restarted controller tracking")
     ros_probe.spin_until(lambda: [k for k, state in by_stamp(topics["state"]).items()
                                   if k > restarted_at + 100_000_000 and state.effort[0] != 0.0],
@@ -267,6 +301,7 @@ def test_plant_killed_controller_reports_stale_state_and_stops_publishing(
         ros_graph, ros_probe, realtime_loop):
     nodes, topics, _ = realtime_loop
     nodes["plant"].stop(signal.SIGKILL)
+
     def stale_status():
         status = latest_status(topics["diagnostics"], "controller_node")
         return status if status and status[1].startswith("stale") else None
@@ -274,8 +309,10 @@ def test_plant_killed_controller_reports_stale_state_and_stops_publishing(
     # its own count, not the probe's (which may still be taking a backlog of earlier commands):
     # two diagnostics later, a second apart, the controller has published nothing more
     seen = len(topics["diagnostics"])
-    ros_probe.spin_until(lambda: sum(s.name.startswith("controller_node") for a in topics["diagnostics"][seen:]
-                                     for s in a.status) >= 2, 10.0, "two more controller diagnostics")
+    ros_probe.spin_until(lambda: sum(s.name.startswith("controller_node")
+                                     for a in topics["diagnostics"][seen:]
+                                     for s in a.status) >= 2, 10.0,
+                         "two more controller diagnostics")
     assert stale_status()[2]["commands_published"] == first[2]["commands_published"], \
         "the controller kept publishing without a plant"
     assert nodes["controller"].alive()
@@ -287,7 +324,8 @@ def test_bad_states_never_give_a_non_finite_torque_and_are_counted(ros_graph, ro
     diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
     controller = ros_graph.start("controller_node", SYSTEM1)
     publisher = ros_probe.node.create_publisher(JointState, "/servo/state", 10)
-    ros_probe.spin_until(lambda: publisher.get_subscription_count() > 0, STARTUP, "controller subscribed")
+    ros_probe.spin_until(lambda: publisher.get_subscription_count() > 0, STARTUP,
+                         "controller subscribed")
 
     def state(k, position=(0.0,), velocity=(0.0,)):
         msg = JointState(name=["servo"], position=list(position), velocity=list(velocity))
@@ -304,7 +342,8 @@ def test_bad_states_never_give_a_non_finite_torque_and_are_counted(ros_graph, ro
 
     def counted():
         status = latest_status(diagnostics, "controller_node")
-        return status and all(int(status[2][f"bad_states_{kind}"]) == n for kind, n in expected.items())
+        return status and all(int(status[2][f"bad_states_{kind}"]) == n
+                              for kind, n in expected.items())
     ros_probe.spin_until(counted, 5.0, f"bad states counted in /diagnostics as {expected}")
     assert sorted(stamp_ns(c) for c in commands) == [10_000_000, 11_000_000]
     assert all(math.isfinite(c.effort[0]) for c in commands)
@@ -315,9 +354,11 @@ def test_non_finite_command_is_applied_as_zero_torque_and_counted(ros_graph, ros
     states = ros_probe.collect(JointState, "/servo/state", 1000)
     diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
     # a long watchdog, so that a zero torque below can only come from the NaN handling
-    ros_graph.start("plant_node", SYSTEM1, params={"clock_mode": "realtime", "watchdog_timeout": 5.0})
+    ros_graph.start("plant_node", SYSTEM1,
+                    params={"clock_mode": "realtime", "watchdog_timeout": 5.0})
     publisher = ros_probe.node.create_publisher(JointState, "/servo/command", 10)
-    ros_probe.spin_until(lambda: publisher.get_subscription_count() > 0 and states, STARTUP, "plant up")
+    ros_probe.spin_until(lambda: publisher.get_subscription_count() > 0 and states, STARTUP,
+                         "plant up")
 
     def answer_latest(torque, samples):
         for _ in range(samples):
@@ -337,19 +378,22 @@ def test_non_finite_command_is_applied_as_zero_torque_and_counted(ros_graph, ros
 
     def counted():
         status = latest_status(diagnostics, "plant_node")
-        return status and int(status[2]["bad_commands"]) > 0 and status[2]["watchdog_samples"] == "0"
+        return (status and int(status[2]["bad_commands"]) > 0
+                and status[2]["watchdog_samples"] == "0")
     ros_probe.spin_until(counted, 5.0, "bad commands counted, watchdog never tripped")
 
 
 def test_a_new_model_is_swapped_in_and_a_bad_one_refused(ros_graph, ros_probe, tmp_path):
     velocity = np.linspace(-1.0, 1.0, 41)
-    model = SplineSVR(C=10.0, epsilon=1e-3).fit(velocity, 0.3 * np.tanh(20 * velocity) + 0.02 * velocity)
+    model = SplineSVR(C=10.0, epsilon=1e-3).fit(velocity,
+                                                0.3 * np.tanh(20 * velocity) + 0.02 * velocity)
     good = model.save(tmp_path / "model.json")
     bad = tmp_path / "truncated.json"
     bad.write_text(good.read_text()[:50])
     estimates = ros_probe.collect(JointState, "/controller/friction_estimate")
     ros_graph.start("controller_node", SYSTEM1)
-    results = ros_probe.set_parameters("controller_node", {"model_path": str(good), "compensation": "svm"},
+    results = ros_probe.set_parameters("controller_node",
+                                       {"model_path": str(good), "compensation": "svm"},
                                        timeout=STARTUP)
     assert all(r.successful for r in results), [r.reason for r in results]
     results = ros_probe.set_parameters("controller_node", {"model_path": str(bad)})
@@ -357,7 +401,8 @@ def test_a_new_model_is_swapped_in_and_a_bad_one_refused(ros_graph, ros_probe, t
     assert ros_probe.get_parameters("controller_node", ["model_path"])["model_path"] == str(good)
 
     publisher = ros_probe.node.create_publisher(JointState, "/servo/state", 10)
-    ros_probe.spin_until(lambda: publisher.get_subscription_count() > 0, 10.0, "controller subscribed")
+    ros_probe.spin_until(lambda: publisher.get_subscription_count() > 0, 10.0,
+                         "controller subscribed")
     msg = JointState(name=["servo"], position=[0.1], velocity=[0.4])
     msg.header.stamp.nanosec = 7_000_000
     publisher.publish(msg)
@@ -367,7 +412,8 @@ def test_a_new_model_is_swapped_in_and_a_bad_one_refused(ros_graph, ros_probe, t
 
 
 @pytest.mark.parametrize("executable", ["plant_node", "controller_node"])
-def test_sigint_stops_a_node_cleanly_and_writes_its_report(ros_graph, ros_probe, tmp_path, executable):
+def test_sigint_stops_a_node_cleanly_and_writes_its_report(ros_graph, ros_probe, tmp_path,
+                                                           executable):
     diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
     report = tmp_path / "report.json"
     node = ros_graph.start(executable, SYSTEM1, params={"report_file": str(report)})
@@ -378,11 +424,15 @@ def test_sigint_stops_a_node_cleanly_and_writes_its_report(ros_graph, ros_probe,
     assert json.loads(report.read_text())["node"] == f"/{executable}"
 
 
-def test_every_loop_node_runs_under_use_sim_time_with_the_plant_publishing_clock(ros_graph, ros_probe,
-                                                                                tmp_path):
-    """`use_sim_time:=true` for plant, controller and recorder (as a global setting would give):
-    the plant still starts, every node's timers run (their /diagnostics come), and the bag holds
-    the paced run from sample 0, its stamps the times the plant published on /clock."""
+def test_every_loop_node_runs_under_use_sim_time_with_the_plant_publishing_clock(ros_graph,
+                                                                                 ros_probe,
+                                                                                 tmp_path):
+    """
+    `use_sim_time:=true` for plant, controller and recorder (as a global setting would give).
+
+    The plant still starts, every node's timers run (their /diagnostics come), and the bag holds
+    the paced run from sample 0, its stamps the times the plant published on /clock.
+    """
     from rosgraph_msgs.msg import Clock
     from svm_friction_ros.bag import BagReader, read_joint_states
 
@@ -390,7 +440,8 @@ def test_every_loop_node_runs_under_use_sim_time_with_the_plant_publishing_clock
         return t.sec * 1_000_000_000 + t.nanosec
 
     diagnostics = ros_probe.collect(DiagnosticArray, "/diagnostics")
-    clock = ros_probe.collect(Clock, "/clock", QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
+    clock = ros_probe.collect(Clock, "/clock",
+                              QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
     sim_time = {"use_sim_time": True}
     bag = tmp_path / "bag"
     ros_graph.start("recorder_node", params={**sim_time, "output": str(bag)})
@@ -411,22 +462,29 @@ def test_every_loop_node_runs_under_use_sim_time_with_the_plant_publishing_clock
     assert clock and all(time_ns(m.clock) % 1_000_000 == 0 for m in clock)
 
 
-def test_qos_overrides_from_a_parameter_file_change_the_loop_topics_qos(ros_graph, ros_probe, tmp_path):
-    """rclpy's `qos_overrides.<topic>.publisher.*` in a parameter file: the plant's state publisher
-    is then best effort (as the graph shows it), its depth the file's, the other topics unchanged."""
+def test_qos_overrides_from_a_parameter_file_change_the_loop_topics_qos(ros_graph, ros_probe,
+                                                                        tmp_path):
+    """
+    Apply rclpy's `qos_overrides.<topic>.publisher.*` in a parameter file.
+
+    The plant's state publisher is then best effort (as the graph shows it), its depth the file's,
+    the other topics unchanged.
+    """
     overrides = tmp_path / "qos.yaml"
     overrides.write_text(yaml.safe_dump({"/**/plant_node": {"ros__parameters": {"qos_overrides": {
         "/servo/state": {"publisher": {"reliability": "best_effort", "depth": 7}}}}}}))
     ros_graph.start("plant_node", SYSTEM1, extra_ros_args=["--params-file", str(overrides)])
 
     def offered(topic):
-        return [i.qos_profile.reliability for i in ros_probe.node.get_publishers_info_by_topic(topic)]
+        return [i.qos_profile.reliability
+                for i in ros_probe.node.get_publishers_info_by_topic(topic)]
 
     ros_probe.spin_until(lambda: offered("/servo/state") and offered("/servo/friction"), STARTUP,
                          "the plant's publishers in the graph")
     assert offered("/servo/state") == [ReliabilityPolicy.BEST_EFFORT]
     assert offered("/servo/friction") == [ReliabilityPolicy.RELIABLE]
-    assert ros_probe.get_parameters("plant_node", ["qos_overrides./servo/state.publisher.depth",
-                                                   "qos_overrides./servo/command.subscription.reliability"]) \
+    assert ros_probe.get_parameters(
+        "plant_node", ["qos_overrides./servo/state.publisher.depth",
+                       "qos_overrides./servo/command.subscription.reliability"]) \
         == {"qos_overrides./servo/state.publisher.depth": 7,
             "qos_overrides./servo/command.subscription.reliability": "reliable"}

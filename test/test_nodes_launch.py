@@ -45,9 +45,11 @@ PARTICIPANT = "import rclpy; rclpy.init(); rclpy.create_node('profile_check'); p
 
 def test_nodes_get_the_package_fastdds_profile_and_fast_dds_reads_it(tmp_path, monkeypatch):
     """
-    The main command's environment names config/fastdds_discovery.xml unless the user chose a
-    profile; a participant started with it parses it cleanly, and the same variable pointing at a
-    broken profile makes Fast DDS complain — so it is the file Fast DDS loads.
+    The main command's environment names config/fastdds_discovery.xml.
+
+    Unless the user chose a profile; a participant started with it parses it cleanly, and the same
+    variable pointing at a broken profile makes Fast DDS complain — so it is the file Fast DDS
+    loads.
     """
     from svm_friction_ros.launch import (DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,
                                          package_config,

@@ -1,6 +1,8 @@
 """
-The emulated servo against independent references (solve_ivp on the paper's equations written
-out again in plant_reference.py), the stick logic of the set-valued law, and the hardware options.
+The emulated servo against independent references.
+
+References: solve_ivp on the paper's equations written out again in plant_reference.py. Also the
+stick logic of the set-valued law, and the hardware options.
 """
 import math
 
@@ -17,8 +19,9 @@ FS_POS, FS_NEG = 0.5735, 0.5123  # Table 2 stiction levels
 
 def run_closed_loop(plant, samples, controller=ref.paper_pd_torque):
     """
-    Per-sample arrays (position, velocity, friction, torque) of the plant under ``controller``,
-    sample 0 being the initial state.
+    Per-sample arrays (position, velocity, friction, torque) of the plant under ``controller``.
+
+    Sample 0 being the initial state.
     """
     rows = [(plant.position, plant.velocity, plant.friction_force, 0.0)]
     for _ in range(samples):
@@ -46,7 +49,7 @@ def table2_plant(**kwargs):
 
 @pytest.fixture(scope="module")
 def lugre_pd_10s():
-    """The Table 1 system under the paper's PD law for 10 s: plant and Radau reference."""
+    """Return the Table 1 system under the paper's PD law for 10 s: plant and Radau reference."""
     samples = 10_000
     plant = run_closed_loop(ServoPlant(ref.TABLE1_MASS, LuGreFriction.table1()), samples)
     return plant, ref.lugre_closed_loop(samples)
@@ -99,7 +102,7 @@ def test_stribeck_breaks_away_in_the_direction_of_the_torque(torque, direction):
 
 def test_stribeck_breakaway_with_a_stiff_viscous_term_settles_without_sign_errors():
     """
-    b = 10⁴ makes v' = −b/m·v a 4·10⁶ 1/s mode.
+    A stiff case: b = 10⁴ makes v' = −b/m·v a 4·10⁶ 1/s mode.
 
     The breakaway still leaves rest forwards and settles on v* = Δu / (b − (fs − fc)/vs).
     """
@@ -229,21 +232,21 @@ def test_measurement_noise_is_seeded_reproducible_and_leaves_the_true_state_alon
     assert np.std(first[1] - first[3]) == pytest.approx(1e-2, rel=0.1)
 
 
-@pytest.mark.parametrize("options", [dict(torque_limit=0.0), dict(torque_limit=math.nan),
-                                     dict(encoder_resolution=-1e-3), dict(position_noise=math.inf),
-                                     dict(velocity_noise=-1.0), dict(seed=-1), dict(seed=1.5),
-                                     dict(velocity_from_encoder="yes"), dict(torque_limit=True),
-                                     dict(velocity_limit=0.0), dict(velocity_limit=math.nan)])
+@pytest.mark.parametrize("options", [{"torque_limit": 0.0}, {"torque_limit": math.nan},
+                                     {"encoder_resolution": -1e-3}, {"position_noise": math.inf},
+                                     {"velocity_noise": -1.0}, {"seed": -1}, {"seed": 1.5},
+                                     {"velocity_from_encoder": "yes"}, {"torque_limit": True},
+                                     {"velocity_limit": 0.0}, {"velocity_limit": math.nan}])
 def test_hardware_options_are_validated(options):
     with pytest.raises(ValueError, match=next(iter(options))):
         HardwareOptions(**options)
 
 
-@pytest.mark.parametrize("arguments", [dict(mass=0.0), dict(mass=math.nan),
-                                       dict(sample_period=-1e-3),
-                                       dict(velocity=math.inf), dict(friction="lugre")])
+@pytest.mark.parametrize("arguments", [{"mass": 0.0}, {"mass": math.nan},
+                                       {"sample_period": -1e-3},
+                                       {"velocity": math.inf}, {"friction": "lugre"}])
 def test_plant_arguments_are_validated(arguments):
-    kwargs = dict(mass=ref.TABLE1_MASS, friction=LuGreFriction.table1()) | arguments
+    kwargs = {"mass": ref.TABLE1_MASS, "friction": LuGreFriction.table1()} | arguments
     with pytest.raises(ValueError, match=next(iter(arguments))):
         ServoPlant(**kwargs)
 

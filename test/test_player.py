@@ -15,17 +15,17 @@ import sys
 import time
 
 import numpy as np
-from scipy.stats import theilslopes
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
+from scipy.stats import theilslopes
 from sensor_msgs.msg import JointState
 
 from ros_harness import stamp_ns, wait_for
 from svm_friction_ros.bag import BagReader, BagWriter
 from svm_friction_ros.bag.metadata import qos_profile_record
-from test_recorder import (STARTUP, assert_values, collect_diagnostics, final_output,
-                           published_count, start_publisher, start_recorder, wait_recorded,
+from test_recorder import (assert_values, collect_diagnostics, final_output, published_count,
+                           start_publisher, start_recorder, STARTUP, wait_recorded,
                            wait_recorded_settled, wait_recording)
 
 TYPE = "sensor_msgs/msg/JointState"
@@ -34,8 +34,11 @@ RELIABLE = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def write_bag(bag_dir, count: int = 1000, period_ns: int = 1_000_000):
-    """/servo/state every period (1 kHz) with a 20 ms pause every 250 samples, /servo/friction
-    every 10th."""
+    """
+    Write /servo/state every period (1 kHz) with a 20 ms pause every 250 samples.
+
+    And /servo/friction every 10th.
+    """
     offered = [qos_profile_record("keep_last", 10, "reliable", "volatile")]
     with BagWriter(bag_dir, chunk_size=8192) as writer:
         state = writer.add_topic("/servo/state", TYPE, offered)
@@ -188,9 +191,8 @@ def test_bad_bag_is_refused_naming_the_file(ros_graph, tmp_path):
     assert missing.proc.returncode == 1 and "no such bag" in final_output(missing)
 
 
-
 def test_replayed_state_stream_gives_a_fresh_controller_the_recorded_commands(ros_graph, ros_probe,
-                                                                               tmp_path):
+                                                                              tmp_path):
     from ros_harness import CONFIG
 
     system = CONFIG / "system1_lugre.yaml"

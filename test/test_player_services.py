@@ -6,22 +6,23 @@ service call` and `ros2 param set` (test/ros2_cli.py), each test on a domain of 
 measured from the middleware's source timestamps of what the player published
 (test_player.replay_timing).
 """
+from concurrent.futures import Future
 import re
 import threading
 import time
-from concurrent.futures import Future
 
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
-from ros2_cli import Ros2Graph, colcon_install  # noqa: F401 (colcon_install: a fixture)
+# colcon_install (a fixture) comes from conftest.py
+from ros2_cli import Ros2Graph
 from ros_harness import RosProbe, wait_for
 from svm_friction_ros.bag import BagWriter
 from svm_friction_ros.bag.metadata import qos_profile_record
 from svm_friction_ros.nodes.player_node import PlaybackClock
-from test_player import START_NS, TYPE, collect_with_arrival, replay_timing
+from test_player import collect_with_arrival, replay_timing, START_NS, TYPE
 
 STARTUP = 30.0           # `ros2 run` + rclpy imports on a shared, loaded 2-core machine
 CALL_TIMEOUT = 60.0      # a `ros2 service call` (again, while the service is not found) [s]
@@ -82,7 +83,8 @@ def test_jump_while_paused_is_where_resume_continues():
     clock.jump(3_000_000_000)
     wall.ns = 7_000_000_000
     clock.resume()
-    assert clock.lateness_ns(3_000_000_000) == 0 and clock.lateness_ns(3_010_000_000) == -10_000_000
+    assert (clock.lateness_ns(3_000_000_000) == 0
+            and clock.lateness_ns(3_010_000_000) == -10_000_000)
 
 
 def test_steps_are_refused_with_a_reason_unless_paused_and_started():
@@ -217,7 +219,8 @@ def trigger(graph, service: str, idempotent: bool = True, accept=lambda answer: 
         return graph.until(args, answer, CALL_TIMEOUT, f"`ros2 {' '.join(args)}`")
     result = graph.verb(*args)
     value = answer(result)
-    assert value, f"`ros2 {' '.join(args)}` (exit {result.returncode}):\n{result.stdout}{result.stderr}"
+    assert value, (f"`ros2 {' '.join(args)}` (exit {result.returncode}):\n"
+                   f"{result.stdout}{result.stderr}")
     return value
 
 
@@ -231,7 +234,7 @@ def stamps(received) -> np.ndarray:
 
 def assert_recorded_spacing(received, rate: float = 1.0):
     """
-    Published at the bag's spacing / rate.
+    Assert the messages were published at the bag's spacing / rate.
 
     The replay's speed ratio is 1 and the median message on its line, and the first 50 messages
     span their recorded time (not a burst).

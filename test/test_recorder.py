@@ -1,5 +1,8 @@
-"""recorder_node as a real process: every topic recorded exactly, readable by independent tools,
-complete after SIGINT/SIGTERM, repairable after SIGKILL, and refusing a bad output folder.
+"""
+recorder_node as a real process.
+
+Every topic recorded exactly, readable by independent tools, complete after SIGINT/SIGTERM,
+repairable after SIGKILL, and refusing a bad output folder.
 
 Run as a script (`python test_recorder.py publish ...`) this file is also the test publisher:
 JointState messages with known values, published only once a subscriber has matched, so the
@@ -9,16 +12,15 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
-
-import pytest
-import yaml
 
 from diagnostic_msgs.msg import DiagnosticArray
+import pytest
+import yaml
 
 from ros_harness import BIN, CONFIG, stamp_ns, wait_for
 
@@ -31,7 +33,7 @@ TYPE = "sensor_msgs/msg/JointState"
 # --- the test publisher ---------------------------------------------------------------------
 
 def expected_values(k: int) -> dict:
-    """The content of message k of the test publisher."""
+    """Return the content of message k of the test publisher."""
     return {"sec": k // 1000, "nanosec": (k % 1000) * 1_000_000, "position": float(k),
             "velocity": 0.5 * k, "effort": -float(k)}
 
@@ -48,7 +50,8 @@ def publish_main(argv) -> int:
                         help="name:reliable|best_effort[:transient_local]")
     parser.add_argument("--count", type=int, required=True)
     parser.add_argument("--rate", type=float, default=1000.0)
-    parser.add_argument("--no-wait", action="store_true", help="publish without waiting for subscribers")
+    parser.add_argument("--no-wait", action="store_true",
+                        help="publish without waiting for subscribers")
     parser.add_argument("--linger", type=float, default=0.0, help="seconds to stay up afterwards")
     args = parser.parse_args(argv)
     rclpy.init()
@@ -97,7 +100,7 @@ def start_publisher(graph, *topics: str, count: int, rate: float = 1000.0, **opt
 def published_count(publisher, timeout: float = 60.0) -> int:
     """Wait for the publisher to finish; the count it reports."""
     wait_for(lambda: '"published"' in publisher.output(), timeout, what="test publisher to finish")
-    line = next(l for l in publisher.output().splitlines() if l.startswith('{"published"'))
+    line = next(out for out in publisher.output().splitlines() if out.startswith('{"published"'))
     return json.loads(line)["published"]
 
 
@@ -110,8 +113,12 @@ def start_recorder(graph, bag: Path, **params):
 
 
 def recorder_reports(diagnostics, after_ns: int = 0) -> list[dict]:
-    """The recorder's message-count reports on /diagnostics ({topic: messages written}), oldest
-    first, of those stamped at or after `after_ns` (the recorder's clock is the system clock)."""
+    """
+    Return the recorder's message-count reports on /diagnostics ({topic: messages written}).
+
+    Oldest first, of those stamped at or after `after_ns` (the recorder's clock is the system
+    clock).
+    """
     reports = []
     for array in diagnostics:
         if stamp_ns(array) < after_ns:
@@ -123,9 +130,13 @@ def recorder_reports(diagnostics, after_ns: int = 0) -> list[dict]:
 
 
 def wait_recorded(probe, diagnostics, counts: dict, timeout: float = TAKEN) -> None:
-    """Until the recorder reports that it has taken exactly `counts` ({topic: n}) from its
-    queues into the bag — what a test published and had acknowledged — so that stopping it
-    now (SIGINT, SIGTERM, or SIGKILL losing only the open chunk) is the test's only variable."""
+    """
+    Wait until the recorder reports that it has taken exactly `counts` ({topic: n}).
+
+    Taken from its queues into the bag — what a test published and had acknowledged — so that
+    stopping it now (SIGINT, SIGTERM, or SIGKILL losing only the open chunk) is the test's only
+    variable.
+    """
     def reached():
         reports = recorder_reports(diagnostics)
         return reports and all(reports[-1].get(t) == n for t, n in counts.items())
@@ -139,10 +150,14 @@ def wait_recorded(probe, diagnostics, counts: dict, timeout: float = TAKEN) -> N
 
 def wait_recorded_settled(probe, diagnostics, topics, after_ns: int,
                           timeout: float = TAKEN) -> dict:
-    """For streams whose count a test cannot know (best effort, or a realtime plant's samples
-    from whenever discovery matched): once their sources are done (`after_ns`, system clock),
-    until two consecutive recorder reports stamped after that agree on `topics` — every take in
-    between found nothing new. Returns those counts."""
+    """
+    Wait for the counts of streams whose count a test cannot know.
+
+    For streams whose count a test cannot know (best effort, or a realtime plant's samples from
+    whenever discovery matched): once their sources are done (`after_ns`, system clock), until
+    two consecutive recorder reports stamped after that agree on `topics` — every take in between
+    found nothing new. Returns those counts.
+    """
     def settled():
         reports = [{t: r.get(t) for t in topics} for r in recorder_reports(diagnostics, after_ns)]
         return len(reports) >= 2 and reports[-1] == reports[-2] and reports[-1]
@@ -165,13 +180,17 @@ def stop(process, sig=signal.SIGINT) -> int:
 
 
 def final_output(process) -> str:
-    """The whole log of a process that has been stopped."""
+    """Return the whole log of a process that has been stopped."""
     return process.log_path.read_text(errors="replace")
 
 
 def decoded_messages(mcap_file: Path):
-    """(topic, decoded) of every message, read by the mcap library with CRC checks and
-    decoded by mcap-ros2-support from the schemas in the file alone."""
+    """
+    Return (topic, decoded) of every message.
+
+    Read by the mcap library with CRC checks and decoded by mcap-ros2-support from the schemas in
+    the file alone.
+    """
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -189,7 +208,7 @@ def assert_values(decoded, topic: str, count: int) -> None:
     for k, message in enumerate(messages):
         values = expected_values(k)
         assert (message.header.stamp.sec, message.header.stamp.nanosec) == (values["sec"],
-                                                                           values["nanosec"])
+                                                                            values["nanosec"])
         assert list(message.name) == ["joint"]
         assert list(message.position) == [values["position"]]
         assert list(message.velocity) == [values["velocity"]]
@@ -200,9 +219,13 @@ def assert_values(decoded, topic: str, count: int) -> None:
 
 def test_an_independent_rosbag2_reader_reads_the_recording_to_the_published_values(
         ros_graph, ros_probe, tmp_path):
-    """`rosbags` — its own metadata.yaml parser, MCAP storage reader and CDR deserializer with
-    the Jazzy type store, nothing shared with this package or the mcap library — opens the bag
-    folder as rosbag2 and gets every message back with the published values."""
+    """
+    `rosbags` opens the bag folder as rosbag2 and gets every message back.
+
+    `rosbags` — its own metadata.yaml parser, MCAP storage reader and CDR deserializer with the
+    Jazzy type store, nothing shared with this package or the mcap library — opens the bag folder
+    as rosbag2 and gets every message back with the published values.
+    """
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
@@ -210,7 +233,8 @@ def test_an_independent_rosbag2_reader_reads_the_recording_to_the_published_valu
     diagnostics = collect_diagnostics(ros_probe)
     recorder = start_recorder(ros_graph, bag, exclude_regex="/(rosout|parameter_events)")
     wait_for(lambda: "recording to" in recorder.output(), STARTUP, what="recorder up")
-    loop = start_publisher(ros_graph, "/servo/state:reliable", "/servo/friction:reliable", count=500)
+    loop = start_publisher(ros_graph, "/servo/state:reliable", "/servo/friction:reliable",
+                           count=500)
     assert published_count(loop) == 500
     wait_recorded(ros_probe, diagnostics, {"/servo/state": 500, "/servo/friction": 500})
     assert stop(recorder) == 0
@@ -268,17 +292,20 @@ def test_records_every_topic_exactly_including_late_and_latched_ones(ros_graph, 
     schemas = {s.name: s for s in summary.schemas.values()}
     definition = schemas[TYPE].data.decode()
     assert schemas[TYPE].encoding == "ros2msg"
-    assert "\nMSG: std_msgs/Header\n" in definition and "\nMSG: builtin_interfaces/Time\n" in definition
+    assert ("\nMSG: std_msgs/Header\n" in definition
+            and "\nMSG: builtin_interfaces/Time\n" in definition)
     channels = {c.topic: c for c in summary.channels.values()}
     assert channels["/servo/state"].message_encoding == "cdr"
     assert channels["/servo/state"].metadata["topic_type_hash"].startswith("RIHS01_")
     offered = yaml.safe_load(channels["/latched"].metadata["offered_qos_profiles"])
-    assert offered[0]["reliability"] == "reliable" and offered[0]["durability"] == "transient_local"
+    assert (offered[0]["reliability"] == "reliable"
+            and offered[0]["durability"] == "transient_local")
 
     info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert info["version"] == 9 and info["storage_identifier"] == "mcap"
     assert info["relative_file_paths"] == ["run_0.mcap"]
-    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    counts = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in info["topics_with_message_count"]}
     assert counts["/servo/state"] == counts["/servo/friction"] == 2000
     assert info["message_count"] == sum(counts.values()) == summary.statistics.message_count
     assert info["files"][0]["message_count"] == info["message_count"]
@@ -307,7 +334,7 @@ def test_sigterm_leaves_a_complete_bag(ros_graph, ros_probe, tmp_path):
 
 
 def test_sigkill_loses_at_most_the_last_chunk_and_repair_makes_the_bag_whole(ros_graph, ros_probe,
-                                                                            tmp_path):
+                                                                             tmp_path):
     from svm_friction_ros.bag import BagError, BagReader
 
     chunk_size = 16 * 1024
@@ -346,7 +373,8 @@ def _serialized_example() -> bytes:
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    return serialize_message(JointState(name=["joint"], position=[1.0], velocity=[1.0], effort=[1.0]))
+    return serialize_message(JointState(name=["joint"], position=[1.0], velocity=[1.0],
+                                        effort=[1.0]))
 
 
 def test_output_folder_that_cannot_be_written_is_reported_at_start(ros_graph, tmp_path):
@@ -386,9 +414,12 @@ def test_bad_topic_pattern_is_rejected_with_a_reason(ros_graph, ros_probe, tmp_p
 
 @pytest.mark.skipif(not (BIN / "plant_node").exists(), reason="plant_node not installed yet")
 def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, ros_probe, tmp_path):
-    """The realtime plant starts publishing at once, so the recording starts at some sample F
-    (when discovery matched); from there every sample up to the plant's last is in the bag,
-    once: recorded = published - F."""
+    """
+    The realtime plant starts publishing at once, so the recording starts at some sample F.
+
+    F: when discovery matched. From there every sample up to the plant's last is in the bag, once:
+    recorded = published - F.
+    """
     from svm_friction_ros.bag import BagReader, read_joint_states
 
     bag, report = tmp_path / "plant", tmp_path / "plant.json"
@@ -407,11 +438,13 @@ def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, ros_probe, tmp_
     assert stop(recorder) == 0
     with BagReader(bag) as reader:
         reader.verify()
-        series = {topic: read_joint_states(reader, topic) for topic in ("/servo/state", "/servo/friction")}
+        series = {topic: read_joint_states(reader, topic)
+                  for topic in ("/servo/state", "/servo/friction")}
     for topic, states in series.items():
         samples = list((states.stamp * 1000).round().astype(int) - origin_ms)
         first = samples[0]
-        print(f"plant published {published} on {topic}, the bag holds {len(samples)} from sample {first}")
+        print(f"plant published {published} on {topic}, the bag holds {len(samples)} from sample "
+              f"{first}")
         assert samples == list(range(first, published))
         assert len(samples) > 1000
 
@@ -419,8 +452,12 @@ def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, ros_probe, tmp_
 @pytest.mark.skipif(not (BIN / "plant_node").exists() or not (BIN / "controller_node").exists(),
                     reason="plant_node / controller_node not installed yet")
 def test_paced_plant_every_published_state_is_in_the_bag(ros_graph, ros_probe, tmp_path):
-    """The paced plant waits for its controller, so the recorder can be subscribed before the
-    first sample: then the bag holds exactly the plant's published count."""
+    """
+    The paced plant waits for its controller.
+
+    So the recorder can be subscribed before the first sample: then the bag holds exactly the
+    plant's published count.
+    """
     from svm_friction_ros.bag import BagReader, read_joint_states
 
     bag, report = tmp_path / "paced", tmp_path / "plant.json"
@@ -431,19 +468,22 @@ def test_paced_plant_every_published_state_is_in_the_bag(ros_graph, ros_probe, t
         "real_time_factor": 0.0, "duration": 2.0, "report_file": str(report)})
     wait_recording(recorder, "/servo/state", "/servo/friction")
     ros_graph.start("controller_node", system, params={"use_sim_time": True})
-    published = wait_for(lambda: end_of_run_report(report), 120.0, what="plant's report")["published"]
+    published = wait_for(lambda: end_of_run_report(report), 120.0,
+                         what="plant's report")["published"]
     wait_for(lambda: not plant.alive(), 30.0, what="plant to hand over its last samples and exit")
-    wait_recorded(ros_probe, diagnostics, {"/servo/state": published, "/servo/friction": published})
+    wait_recorded(ros_probe, diagnostics,
+                  {"/servo/state": published, "/servo/friction": published})
     assert stop(recorder) == 0
     with BagReader(bag) as reader:
-        series = {topic: read_joint_states(reader, topic) for topic in ("/servo/state", "/servo/friction")}
+        series = {topic: read_joint_states(reader, topic)
+                  for topic in ("/servo/state", "/servo/friction")}
     print(f"paced plant published {published}, bag holds {len(series['/servo/state'])}")
     for states in series.values():
         assert list((states.stamp * 1000).round().astype(int)) == list(range(published))
 
 
 def end_of_run_report(path: Path) -> dict | None:
-    """The plant's JSON report once it is completely written."""
+    """Return the plant's JSON report once it is completely written."""
     try:
         return json.loads(path.read_text())
     except (FileNotFoundError, ValueError):

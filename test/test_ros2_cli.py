@@ -1,17 +1,21 @@
-"""What the README tells a ROS user, done as the user does it after `colcon build`: the real
-`ros2 run`, `ros2 param get/set`, `ros2 topic hz`, `ros2 node list` and `ros2 launch`, as real
-processes in the environment of `source install/setup.bash` (test/ros2_cli.py), each test on a
-domain of its own with LOCALHOST discovery."""
-import json
+"""
+What the README tells a ROS user, done as the user does it after `colcon build`.
+
+The real `ros2 run`, `ros2 param get/set`, `ros2 topic hz`, `ros2 node list` and `ros2 launch`, as
+real processes in the environment of `source install/setup.bash` (test/ros2_cli.py), each test on a
+domain of its own with LOCALHOST discovery.
+"""
 from contextlib import contextmanager
+import json
 
 import numpy as np
 import pytest
-import yaml
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+import yaml
 
-from ros2_cli import Ros2Graph, colcon_install  # noqa: F401 (colcon_install: a fixture)
+# colcon_install (a fixture) comes from conftest.py
+from ros2_cli import Ros2Graph
 from ros_harness import RosProbe
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import friction_from_parameters
@@ -46,9 +50,12 @@ def ros2_probe(ros2_graph):
 
 @contextmanager
 def listening(probe, qos=PROBE_DEPTH, **topics):
-    """The probe keeps the JointState messages of each topic (name=topic) while inside; the
-    subscriptions go at the end, so a probe that no longer spins has no backlog of a 1 kHz
-    loop to work through when it spins again."""
+    """
+    Let the probe keep the JointState messages of each topic (name=topic) while inside.
+
+    The subscriptions go at the end, so a probe that no longer spins has no backlog of a 1 kHz loop
+    to work through when it spins again.
+    """
     received = {name: [] for name in topics}
     subscriptions = [probe.node.create_subscription(JointState, topic, received[name].append, qos)
                      for name, topic in topics.items()]
@@ -80,7 +87,8 @@ def offline_run(params_file, duration: float):
         ServoPlant(plant["mass"], friction_from_parameters(plant["system"], plant["friction"]),
                    sample_period=plant["sample_period"]),
         PDSVMController(controller["kp"], controller["kd"],
-                        SineReference(reference["amplitude"], reference["frequency"], reference["offset"])),
+                        SineReference(reference["amplitude"], reference["frequency"],
+                                      reference["offset"])),
         duration)
 
 
@@ -92,10 +100,15 @@ def offline_rms_position_error(params_file, duration: float) -> float:
 # --- ros2 run: the README's command lines --------------------------------------------------------
 
 @pytest.mark.parametrize("system", [1, 2])
-def test_ros2_run_loop_tracks_as_the_offline_simulation(colcon_install, ros2_graph, tmp_path, system):
-    """`ros2 run … --ros-args --params-file <share>/config/<system>.yaml` for both nodes (plus the
+def test_ros2_run_loop_tracks_as_the_offline_simulation(colcon_install, ros2_graph, tmp_path,
+                                                        system):
+    """
+    `ros2 run` with the system's parameter file tracks as the offline simulation.
+
+    `ros2 run … --ros-args --params-file <share>/config/<system>.yaml` for both nodes (plus the
     plant's `duration` and both report files): over 10 s of sample time the controller's RMS
-    position error is within 5 % of the offline simulation of the same file."""
+    position error is within 5 % of the offline simulation of the same file.
+    """
     params = colcon_install.config(CONFIG_FILES[system])
     reports = {node: tmp_path / f"{node}.json" for node in ("plant_node", "controller_node")}
     controller = ros2_graph.run("controller_node", "--params-file", params,
@@ -117,11 +130,15 @@ def test_ros2_run_loop_tracks_as_the_offline_simulation(colcon_install, ros2_gra
         (controller_report, offline)
 
 
-def test_two_loops_in_namespaces_run_side_by_side_without_crosstalk(colcon_install, ros2_graph, tmp_path):
-    """Plant, controller and recorder of system 1 in /axis1 and of system 2 in /axis2, all started
-    with `ros2 run … --ros-args -r __ns:=/axisN` on one domain: each plant's every sample is
-    answered by its own controller (the run equals the offline simulation of its own file to
-    1e-9 rad), and each bag holds its own loop's topics only."""
+def test_two_loops_in_namespaces_run_side_by_side_without_crosstalk(colcon_install, ros2_graph,
+                                                                    tmp_path):
+    """
+    Plant, controller and recorder of system 1 in /axis1 and of system 2 in /axis2.
+
+    All started with `ros2 run … --ros-args -r __ns:=/axisN` on one domain: each plant's every
+    sample is answered by its own controller (the run equals the offline simulation of its own file
+    to 1e-9 rad), and each bag holds its own loop's topics only.
+    """
     from svm_friction_ros.bag import BagReader
     from svm_friction_ros.bag_report import trajectory_from_bag
 
@@ -136,7 +153,8 @@ def test_two_loops_in_namespaces_run_side_by_side_without_crosstalk(colcon_insta
         ros2_graph.run("controller_node", *ns, "--params-file", params)
         plants[namespace] = ros2_graph.run(
             "plant_node", *ns, "--params-file", params, "-p", f"duration:={duration}",
-            "-p", "start_gate_node:=recorder_node", "-p", f"report_file:={tmp_path / namespace.strip('/')}.json")
+            "-p", "start_gate_node:=recorder_node", "-p",
+            f"report_file:={tmp_path / namespace.strip('/')}.json")
     for namespace, plant in plants.items():
         assert plant.wait(STARTUP + 20 * duration) == 0, plant.output()
     for namespace, recorder in recorders.items():
@@ -148,10 +166,12 @@ def test_two_loops_in_namespaces_run_side_by_side_without_crosstalk(colcon_insta
         assert report["samples_integrated"] == samples and report["command_timeouts"] == 0, report
         bag = tmp_path / namespace.strip("/")
         with BagReader(bag) as reader:
-            assert reader.topics and all(t.startswith(namespace + "/") for t in reader.topics), reader.topics
+            assert reader.topics and all(t.startswith(namespace + "/")
+                                         for t in reader.topics), reader.topics
         recorded = trajectory_from_bag(bag)
         offline = offline_run(colcon_install.config(CONFIG_FILES[system]), duration)
-        np.testing.assert_allclose(recorded.position[:samples], offline.position, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(recorded.position[:samples], offline.position, rtol=0,
+                                   atol=1e-9)
         np.testing.assert_allclose(recorded.torque[:samples], offline.torque, rtol=0, atol=1e-9)
 
 
@@ -174,44 +194,58 @@ def running_loop(colcon_install, tmp_path_factory):
 
 def test_ros2_node_list_shows_the_loop_nodes(running_loop):
     graph, _ = running_loop
-    assert {"/plant_node", "/controller_node"} <= set(graph.node_list({"/plant_node", "/controller_node"}))
+    assert {"/plant_node", "/controller_node"} <= set(graph.node_list({"/plant_node",
+                                                                       "/controller_node"}))
 
 
 def test_ros2_param_get_answers_the_values_of_the_parameter_file(running_loop):
     graph, _ = running_loop
     assert graph.concurrently(lambda: graph.param_get("/plant_node", "system"),
                               lambda: graph.param_get("/plant_node", "clock_mode"),
-                              lambda: graph.param_get("/controller_node", "kd")) == ["lugre", "paced", "1.0"]
+                              lambda: graph.param_get("/controller_node", "kd")) == ["lugre",
+                                                                                     "paced",
+                                                                                     "1.0"]
 
 
 def test_ros2_topic_hz_prints_a_rate(running_loop):
     graph, _ = running_loop
-    assert graph.topic_hz("/servo/state") > 0.0     # a number only: the machine is shared and noisy
+    # a number only: the machine is shared and noisy
+    assert graph.topic_hz("/servo/state") > 0.0
 
 
 def test_ros2_param_set_kp_changes_the_commands_as_the_law_says(running_loop):
-    """u = −kp·e − kd·ė before and after `ros2 param set /controller_node kp 8.0`, checked on
-    /servo/command against /controller/error of the same stamps."""
+    """
+    The PD law holds before and after `ros2 param set /controller_node kp 8.0`.
+
+    u = −kp·e − kd·ė before and after `ros2 param set /controller_node kp 8.0`, checked on
+    /servo/command against /controller/error of the same stamps.
+    """
     graph, probe = running_loop
     # best effort and 1 s deep: a probe starved by a loaded machine then sees the newest samples
     # of both topics, instead of a growing backlog of the old ones (seen: > 30 s behind)
     recent = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
     with listening(probe, recent, command="/servo/command", error="/controller/error") as topics:
-        probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 5.0, 1.0) > 50, STARTUP,
+        probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 5.0, 1.0) > 50,
+                         STARTUP,
                          "u = −5e − ė", interval=0.2)
         assert "Set parameter successful" in graph.param_set("/controller_node", "kp", 8.0)
         changed_at = max(by_stamp(topics["command"]))
-        probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 8.0, 1.0, changed_at) > 50,
+        probe.spin_until(lambda: law_holds(topics["command"], topics["error"], 8.0, 1.0,
+                                           changed_at) > 50,
                          STARTUP, "u = −8e − ė after the change", interval=0.2)
     assert graph.param_get("/controller_node", "kp") == "8.0"
 
 
 # --- ros2 launch ------------------------------------------------------------------------------
 
-def test_ros2_launch_runs_the_loop_and_records_a_bag_from_sample_0(ros2_graph, ros2_probe, tmp_path):
-    """`ros2 launch svm_friction_ros servo_loop.launch.py system:=2 record:=true bag:=<dir>`:
-    commands flow, the nodes answer `ros2 param get`, and after Ctrl-C (SIGINT to the group) the
-    bag folder holds metadata.yaml and an .mcap whose /servo/state starts at sample 0."""
+def test_ros2_launch_runs_the_loop_and_records_a_bag_from_sample_0(ros2_graph, ros2_probe,
+                                                                   tmp_path):
+    """
+    `ros2 launch svm_friction_ros servo_loop.launch.py system:=2 record:=true bag:=<dir>`.
+
+    Commands flow, the nodes answer `ros2 param get`, and after Ctrl-C (SIGINT to the group) the
+    bag folder holds metadata.yaml and an .mcap whose /servo/state starts at sample 0.
+    """
     from svm_friction_ros.bag import BagReader, read_joint_states
 
     bag = tmp_path / "run1"
@@ -220,7 +254,8 @@ def test_ros2_launch_runs_the_loop_and_records_a_bag_from_sample_0(ros2_graph, r
         ros2_probe.spin_until(lambda: len(topics["command"]) > 200, STARTUP, "commands flowing")
     assert ros2_graph.concurrently(lambda: ros2_graph.param_get("/controller_node", "kp"),
                                    lambda: ros2_graph.param_get("/plant_node", "system"),
-                                   lambda: ros2_graph.param_get("/plant_node", "start_gate_node")) \
+                                   lambda: ros2_graph.param_get("/plant_node",
+                                                                "start_gate_node")) \
         == ["5.0", "stribeck", "recorder_node"]
     assert launch.alive(), launch.output()
     assert launch.stop() == 0, launch.output()
@@ -235,18 +270,26 @@ def test_ros2_launch_runs_the_loop_and_records_a_bag_from_sample_0(ros2_graph, r
     assert len(samples) > 200
 
 
-def test_ros2_launch_arguments_reach_the_nodes_in_a_namespace(colcon_install, ros2_graph, ros2_probe,
+def test_ros2_launch_arguments_reach_the_nodes_in_a_namespace(colcon_install, ros2_graph,
+                                                              ros2_probe,
                                                               tmp_path):
-    """namespace, model and real_time_factor: the namespaced nodes hold every value of their
-    system's parameter file (`ros2 param dump`), the launch arguments on top, and the
-    controller compensates friction with the model while the loop runs."""
+    """
+    namespace, model and real_time_factor.
+
+    The namespaced nodes hold every value of their system's parameter file (`ros2 param dump`), the
+    launch arguments on top, and the controller compensates friction with the model while the loop
+    runs.
+    """
     velocity = np.linspace(-1.0, 1.0, 41)
-    model = SplineSVR(C=10.0, epsilon=1e-3).fit(velocity, 0.3 * np.tanh(20 * velocity) + 0.02 * velocity)
+    model = SplineSVR(C=10.0, epsilon=1e-3).fit(velocity,
+                                                0.3 * np.tanh(20 * velocity) + 0.02 * velocity)
     model_path = model.save(tmp_path / "model.json")
-    ros2_graph.launch(LAUNCH_FILE, system=2, namespace="rig", model=model_path, real_time_factor=0.5)
+    ros2_graph.launch(LAUNCH_FILE, system=2, namespace="rig", model=model_path,
+                      real_time_factor=0.5)
     with listening(ros2_probe, command="/rig/servo/command",
                    estimate="/rig/controller/friction_estimate") as topics:
-        ros2_probe.spin_until(lambda: len(topics["command"]) > 200 and len(topics["estimate"]) > 200,
+        ros2_probe.spin_until(lambda: len(topics["command"]) > 200
+                              and len(topics["estimate"]) > 200,
                               STARTUP, "commands and friction estimates flowing")
     assert any(m.effort[0] != 0.0 for m in topics["estimate"])          # f̂ of the model, not none
     names = ("plant_node", "controller_node")

@@ -1,6 +1,8 @@
 """
-Security: discovery limited to this host, files that hold data and never code, and nothing a
-bag contains used as a path outside the folders the user named.
+Security: discovery limited to this host, data files, no bag content used as a path.
+
+Discovery limited to this host, files that hold data and never code, and nothing a bag contains
+used as a path outside the folders the user named.
 
 - the main command (`python -m svm_friction_ros.launch`) gives every node it starts
   ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and the --domain-id asked for, even when the calling
@@ -102,8 +104,8 @@ def test_main_command_limits_discovery_to_this_host_and_uses_the_domain_id_asked
     assert launch.returncode == 0, output[-2000:]
 
     from svm_friction_ros.launch import parse_arguments, ros_environment
-    assert ros_environment(7,
-                           parse_arguments([]).discovery)["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert ros_environment(7, parse_arguments([]).discovery)["ROS_AUTOMATIC_DISCOVERY_RANGE"] \
+        == "LOCALHOST"
     # only if asked
     assert ros_environment(7, "subnet")["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
     bad = run([sys.executable, "-m", "svm_friction_ros.launch", "--domain-id", "232"], cwd=REPO)
@@ -180,8 +182,10 @@ def yaml_payload(marker: Path) -> str:
 
 def assert_bag_refused_unrun(bag: Path, names: str, marker: Path, work: Path) -> None:
     """
-    The reader, bag_report and the trainer all refuse `bag` with a message naming `names`,
-    and the payload never ran (no `marker`).
+    Assert that `bag` is refused by every tool and its payload never ran.
+
+    The reader, bag_report and the trainer all refuse `bag` with a message naming `names`, and the
+    payload never ran (no `marker`).
     """
     with pytest.raises(BagError, match=names):
         BagReader(bag)
@@ -258,7 +262,11 @@ def tools_on(bag: Path, work: Path, env=None):
 
 @pytest.fixture(scope="module")
 def outside_bag(tmp_path_factory):
-    """A complete bag of a short run, lying outside the folders the tests hand to the tools."""
+    """
+    Return a complete bag of a short run.
+
+    Lying outside the folders the tests hand to the tools.
+    """
     root = tmp_path_factory.mktemp("outside")
     return write_run_bag(root / "victim", paper_pd_run(0.5))
 
@@ -320,7 +328,8 @@ def test_topic_and_type_names_that_look_like_paths_are_only_names(tmp_path):
     assert results["bag_report"].returncode == 0, results["bag_report"].stderr
     assert results["trainer_node"].returncode == 0, results["trainer_node"].stderr
     player = results["player_node"]
-    assert player.returncode == 0 and "Traceback" not in player.stdout + player.stderr, player.stderr
+    assert (player.returncode == 0 and "Traceback" not in player.stdout
+            + player.stderr), player.stderr
     assert "not playing ../../etc/passwd" in player.stdout + player.stderr
     assert results["bag_repair"].returncode == 0, results["bag_repair"].stderr
     after = tree(tmp_path)

@@ -22,7 +22,9 @@ def _plant(hardware=HardwareOptions()):
 
 def test_simulate_is_the_paced_loop_sample_for_sample():
     """
-    measure → command → step, once each per sample: a hand-written loop gives identical arrays.
+    Run measure → command → step, once each per sample.
+
+    A hand-written loop gives identical arrays.
     """
     controller = PDSVMController(5.0, 1.0, SineReference())
     trajectory = simulate(_plant(NOISY), controller, 0.5)
@@ -73,7 +75,8 @@ def test_metrics_against_closed_forms():
     assert m.max_velocity_error == pytest.approx(0.5)
     assert m.peak_torque == pytest.approx(0.5, rel=1e-5)  # the 9.0 before t = 2 is outside
     late = compute_metrics(_known_trajectory(), "known", window=(25.0, 25.25))
-    assert late.max_position_error == pytest.approx(0.1) and late.max_velocity_error == pytest.approx(0.2)
+    assert (late.max_position_error == pytest.approx(0.1)
+            and late.max_velocity_error == pytest.approx(0.2))
     with pytest.raises(ValueError, match="window"):
         compute_metrics(_known_trajectory(), "known", window=(40.0, 50.0))
 
@@ -83,7 +86,8 @@ def test_metrics_tables_round_trip(tmp_path):
     write_metrics_csv(tmp_path / "m.csv", rows)
     assert read_metrics_csv(tmp_path / "m.csv") == rows
     table = metrics_markdown(rows).splitlines()
-    assert "| a | 1 | 2 | 3 | 4 | 5 |" in table and "| b | 0.3333 | 1e-07 | 0.25 | 7 | 0 |" in table
+    assert ("| a | 1 | 2 | 3 | 4 | 5 |" in table
+            and "| b | 0.3333 | 1e-07 | 0.25 | 7 | 0 |" in table)
     assert {line.replace("\\|", "").count("|") for line in table[2:]} == {7}  # one cell per column
 
 

@@ -17,7 +17,7 @@ from svm_friction_ros.reference import SineReference
 from svm_friction_ros.simulation import simulate
 from svm_friction_ros.stability import sampled_loop_spectral_radius, stability_report
 
-PAPER = dict(mass=0.0022, epsilon=1e-4, max_acceleration=1.0, kp=5.0, kd=1.0)
+PAPER = {"mass": 0.0022, "epsilon": 1e-4, "max_acceleration": 1.0, "kp": 5.0, "kd": 1.0}
 
 
 def test_paper_gains_satisfy_19_and_20_with_lambdas_by_hand():
@@ -39,7 +39,7 @@ def test_paper_gains_satisfy_19_and_20_with_lambdas_by_hand():
 
 @pytest.mark.parametrize("kp, kd, ok19, ok20",
                          [(0.004, 1.0, False, True), (5.0, 0.003, True, False),
-                                                 (0.0044, 0.00335, False, False)])
+                          (0.0044, 0.00335, False, False)])
 def test_violated_conditions_give_no_bound(kp, kd, ok19, ok20):
     r = stability_report(0.0022, 1e-4, 1.0, kp, kd)
     assert (r.condition_19, r.condition_20) == (ok19, ok20)
@@ -60,6 +60,8 @@ def test_lambda_bounds_of_24_hold_on_random_errors():
 
 def test_bound_holds_on_the_error_ode_driven_by_worst_case_rho():
     """
+    With a worst-case disturbance in (17) the corrected bound holds.
+
     m ë + kp e + kd ė = ρ (17) with |ρ| = λ4 switching to push V up: the corrected bound holds.
     """
     r = stability_report(**PAPER)

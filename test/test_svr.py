@@ -200,9 +200,11 @@ def _solve_in_this_process():
 
 def test_reference_and_clarabel_fits_do_not_depend_on_the_thread_count(sparse300, reference300):
     """
-    Fresh processes with RAYON_NUM_THREADS = 1, 2, 4, 8 (rayon reads it once, when its pool
-    starts, so it is set before the import): the same objective and multipliers to the last bit,
-    for the reference and for both of the module's Clarabel paths.
+    Fresh processes with RAYON_NUM_THREADS = 1, 2, 4, 8: the same results to the last bit.
+
+    Rayon reads it once, when its pool starts, so it is set before the import. The same objective
+    and multipliers to the last bit, for the reference and for both of the module's Clarabel
+    paths.
     """
     here = Path(__file__).resolve().parent
     code = (f"import sys; sys.path[:0] = [{str(here)!r}, {str(here.parent)!r}]; "
@@ -260,9 +262,11 @@ def test_fit_within_tube_away_from_the_jump(data300, sparse300):
 
 def test_fit_agrees_with_reference_solution(data300, sparse300, reference300):
     """
-    The optimal function is unique (strictly convex norm), but with C = 1e5 the objective is
-    extremely flat along some directions: a slope change of 4e-5 at the far end moves it by
-    ~1e-11 relative.  So two correct solvers agree on the function only to ~1e-4.
+    The optimal function is unique (strictly convex norm), but the objective is very flat.
+
+    With C = 1e5 the objective is extremely flat along some directions: a slope change of 4e-5 at
+    the far end moves it by ~1e-11 relative.  So two correct solvers agree on the function only to
+    ~1e-4.
     """
     v, y = data300
     _, beta = reference300

@@ -1,6 +1,6 @@
 """The loop's topic names in a namespace, and finding the loop(s) a bag holds."""
 from svm_friction_ros.bag import TopicFilter
-from svm_friction_ros.topics import LOOP_TOPICS, in_namespace, loop_namespaces
+from svm_friction_ros.topics import in_namespace, loop_namespaces, LOOP_TOPICS
 
 
 def test_relative_names_resolve_in_the_namespace_and_absolute_ones_stay():

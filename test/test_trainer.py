@@ -11,8 +11,8 @@ import sys
 
 import numpy as np
 import pytest
-from simulated_bags import paper_pd_run, write_run_bag
 
+from simulated_bags import paper_pd_run, write_run_bag
 from svm_friction_ros.friction import LuGreFriction
 from svm_friction_ros.svr import SplineSVR
 
@@ -21,7 +21,7 @@ TRAINER = str(Path(sys.executable).parent / "trainer_node")
 
 @pytest.fixture(scope="module")
 def pd_run_bag(tmp_path_factory):
-    """A bag as the recorder writes it, of 8 s of the paper's system-1 PD run."""
+    """Return a bag as the recorder writes it, of 8 s of the paper's system-1 PD run."""
     run = paper_pd_run(8.0)
     bag = write_run_bag(tmp_path_factory.mktemp("bags") / "pd_run", run,
                         topics=("/servo/state", "/servo/friction"))
