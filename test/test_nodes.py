@@ -105,6 +105,11 @@ def test_state_and_command_flow(any_loop, ros_probe):
     # commands carry a state's stamp
     assert all(stamp % 1_000_000 == 0 for stamp in commands)
     assert all(math.isfinite(c.effort[0]) for c in commands.values())
+    # a status whose one-second window the loop ran through from start to end (the first ones
+    # may cover the wait for the controller: no samples in them)
+    ros_probe.spin_until(lambda: int((latest_values(topics["diagnostics"], "plant_node") or {})
+                                     .get("sample", 0)) >= 2500, STARTUP,
+                         "plant diagnostics after 2.5 s of samples")
     level, _, values = latest_status(topics["diagnostics"], "plant_node")
     for key in ("achieved_rate_hz", "real_time_factor", "period_jitter_p99_us",
                 "fresh_command_fraction",
