@@ -233,6 +233,8 @@ def test_loop_nodes_refuse_an_unwritable_report_file_at_start(ros_graph, tmp_pat
     ("controller_node", {"kp": 0.0}, "kp must be a finite number > 0, got 0.0"),
     ("controller_node", {"compensation": "svm"}, "compensation svm needs a model_path"),
     ("plant_node", {"watchdog_timeout": 0.0}, "watchdog_timeout"),
+    ("plant_node", {"hardware.position_noise": -1.0}, "hardware.position_noise out of range"),
+    ("plant_node", {"friction.sigma0": -260.0}, "friction.sigma0 out of range"),
 ])
 def test_loop_nodes_refuse_bad_start_parameters_in_one_line(ros_graph, node, params, says):
     process = ros_graph.start(node, SYSTEM1, params=params)

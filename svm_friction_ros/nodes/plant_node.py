@@ -288,20 +288,28 @@ class PlantNode(Node):
         for name, default in friction_from_parameters(system).as_parameters().items():
             self.declare_parameter(f"friction.{name}", default,
                                    describe(f"{name} of the {system} friction law (_pos: column ẋ "
-                                            "> 0, _neg: ẋ < 0)", read_only=True))
+                                            "> 0, _neg: ẋ < 0)", low=0.0, high=1e9,
+                                            read_only=True))
+        # name, default, description, (low, high) or None
         read_only = [
-            ("hardware.torque_limit", math.inf, "amplifier saturation [N·m] (inf: none)"),
+            ("hardware.torque_limit", math.inf, "amplifier saturation [N·m] (inf: none)",
+             (0.0, math.inf)),
             ("hardware.velocity_limit", DEFAULT_VELOCITY_LIMIT,
              "the drive trips (the node stops, exit status 1) above this |ẋ| [rad/s] "
-             "(inf: never)"),
-            ("hardware.encoder_resolution", 0.0, "rad per encoder count (0: ideal sensor)"),
-            ("hardware.velocity_from_encoder", False, "velocity by differencing encoder counts"),
-            ("hardware.position_noise", 0.0, "std of additive position noise [rad]"),
-            ("hardware.velocity_noise", 0.0, "std of additive velocity noise [rad/s]"),
-            ("hardware.seed", 0, "seed of the sensor noise"),
+             "(inf: never)", (0.0, math.inf)),
+            ("hardware.encoder_resolution", 0.0, "rad per encoder count (0: ideal sensor)",
+             (0.0, 1.0)),
+            ("hardware.velocity_from_encoder", False, "velocity by differencing encoder counts",
+             None),
+            ("hardware.position_noise", 0.0, "std of additive position noise [rad]", (0.0, 1e3)),
+            ("hardware.velocity_noise", 0.0, "std of additive velocity noise [rad/s]",
+             (0.0, 1e3)),
+            ("hardware.seed", 0, "seed of the sensor noise", (0, 2**31 - 1)),
         ]
-        for name, default, text in read_only:
-            self.declare_parameter(name, default, describe(text, read_only=True))
+        for name, default, text, limits in read_only:
+            low, high = limits or (None, None)
+            self.declare_parameter(name, default, describe(
+                text, low=low, high=high, integer=type(default) is int, read_only=True))
         self.declare_parameter("clock_mode", "paced",
                                describe("paced (waits for each command, paced by "
                                         "real_time_factor) or realtime (wall-clock deadlines, "
