@@ -387,6 +387,47 @@ def test_output_folder_that_cannot_be_written_is_reported_at_start(ros_graph, tm
     assert "Traceback" not in recorder.output()
 
 
+def test_a_qos_overrides_file_sets_the_subscription_qos_and_a_bad_one_is_refused(ros_graph,
+                                                                                 ros_probe,
+                                                                                 tmp_path):
+    """
+    Subscribe as a `qos_profile_overrides_path` file (rosbag2's format) says.
+
+    /servo/state best effort as the file says although its publisher offers reliable, and
+    /servo/friction, not in the file, as offered; a file the recorder cannot use refuses the start
+    in one line naming the file.
+    """
+    from rclpy.qos import ReliabilityPolicy
+
+    overrides = tmp_path / "qos.yaml"
+    overrides.write_text("/servo/state: {reliability: best_effort, depth: 3}\n")
+    recorder = start_recorder(ros_graph, tmp_path / "bag",
+                              qos_profile_overrides_path=str(overrides))
+    start_publisher(ros_graph, "/servo/state:reliable", "/servo/friction:reliable", count=30_000)
+
+    def requested(topic):
+        return [info.qos_profile.reliability
+                for info in ros_probe.node.get_subscriptions_info_by_topic(topic)
+                if info.node_name.startswith("recorder_node")]
+
+    ros_probe.spin_until(lambda: requested("/servo/state") and requested("/servo/friction"),
+                         STARTUP, "the recorder subscribed to both topics")
+    assert requested("/servo/state") == [ReliabilityPolicy.BEST_EFFORT]
+    assert requested("/servo/friction") == [ReliabilityPolicy.RELIABLE]
+    assert stop(recorder) == 0
+    bad = tmp_path / "bad.yaml"
+    for text, says in (("/servo/state: {reliability: sometimes}\n", "bad reliability 'sometimes'"),
+                       ("- not a mapping\n", "expected a mapping of topic names"),
+                       ("/servo/state: {deadline: 1}\n", "/servo/state: expected a mapping of")):
+        bad.write_text(text)
+        refused = start_recorder(ros_graph, tmp_path / "refused",
+                                 qos_profile_overrides_path=str(bad))
+        wait_for(lambda: not refused.alive(), STARTUP, what="recorder to refuse the QoS file")
+        output = final_output(refused)
+        assert refused.proc.returncode == 1 and f"{bad}: " in output and says in output, output
+        assert "Traceback" not in output and not (tmp_path / "refused").exists()
+
+
 def test_an_existing_bag_is_never_overwritten_unless_asked(ros_graph, tmp_path):
     bag = tmp_path / "existing"
     bag.mkdir()

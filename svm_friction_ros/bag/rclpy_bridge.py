@@ -93,6 +93,51 @@ def subscription_qos(offered: list[QoSProfile], depth: int) -> QoSProfile:
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
+QOS_OVERRIDE_KEYS = ("history", "depth", "reliability", "durability")
+
+
+def load_qos_overrides(path: str) -> dict[str, dict]:
+    """
+    Read a recorder's QoS overrides file, rosbag2's `--qos-profile-overrides-path` format.
+
+    A mapping of topic names to a profile's history, depth, reliability and durability
+    (`/servo/state: {reliability: best_effort, depth: 100}`); ValueError names the file and
+    the entry that is wrong. An empty path is no overrides.
+    """
+    if not path:
+        return {}
+    import yaml
+
+    try:
+        document = yaml.safe_load(open(path, encoding="utf-8"))
+    except OSError as error:
+        raise ValueError(f"{path}: cannot read the QoS overrides ({error.strerror})") from None
+    except yaml.YAMLError as error:
+        raise ValueError(f"{path}: not YAML ({error})") from None
+    if not isinstance(document, dict):
+        raise ValueError(f"{path}: expected a mapping of topic names to QoS profiles")
+    overrides = {}
+    for topic, profile in document.items():
+        if not isinstance(profile, dict) or set(profile) - set(QOS_OVERRIDE_KEYS):
+            raise ValueError(f"{path}: {topic}: expected a mapping of "
+                             f"{', '.join(QOS_OVERRIDE_KEYS)}; got {profile!r}")
+        for name, value in profile.items():
+            valid = (isinstance(value, int) and not isinstance(value, bool) and value > 0
+                     if name == "depth" else
+                     isinstance(value, str) and value.upper() in _POLICIES[name].__members__)
+            if not valid:
+                raise ValueError(f"{path}: {topic}: bad {name} {value!r}")
+        overrides[str(topic)] = profile
+    return overrides
+
+
+def with_overrides(qos: QoSProfile, profile: dict) -> QoSProfile:
+    """Return `qos` with the policies of one overrides entry (load_qos_overrides) applied."""
+    for name, value in profile.items():
+        setattr(qos, name, value if name == "depth" else _POLICIES[name][value.upper()])
+    return qos
+
+
 def publisher_qos(recorded: list[dict], depth: int) -> QoSProfile:
     """Return what a player offers for a topic recorded with the `recorded` offered profiles."""
     keys = ("reliability", "durability", "deadline", "liveliness", "liveliness_lease_duration")

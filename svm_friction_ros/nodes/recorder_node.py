@@ -29,7 +29,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from svm_friction_ros.bag import BagWriteError, BagWriter, DEFAULT_CHUNK_SIZE, TopicFilter
-from svm_friction_ros.bag.rclpy_bridge import message_class, qos_to_record, subscription_qos
+from svm_friction_ros.bag.rclpy_bridge import (load_qos_overrides, message_class, qos_to_record,
+                                               subscription_qos, with_overrides)
 from svm_friction_ros.bag.writer import COMPRESSIONS
 from svm_friction_ros.nodes.common import (apply_scheduling_or_warn, create_or_report, declare_all,
                                            describe, init_stoppable, steady_timer)
@@ -57,13 +58,13 @@ class RecorderNode(Node):
         self._declare_parameters()
         p = {name: self.get_parameter(name).value for name in (
             "output", "overwrite", "include_regex", "exclude_regex", "include_hidden_topics",
-            "all_namespaces", "realtime_priority", "chunk_size", "compression", "queue_depth",
-            "discovery_period", "poll_period",
-            "report_period")}
+            "all_namespaces", "qos_profile_overrides_path", "realtime_priority", "chunk_size",
+            "compression", "queue_depth", "discovery_period", "poll_period", "report_period")}
         self._queue_depth = p["queue_depth"]
         apply_scheduling_or_warn(self, -1, p["realtime_priority"])
         self._namespace = "/" if p["all_namespaces"] else self.get_namespace()
         try:
+            self._qos_overrides = load_qos_overrides(p["qos_profile_overrides_path"])
             self._filter = TopicFilter(p["include_regex"], p["exclude_regex"],
                                        p["include_hidden_topics"], self._namespace)
         except ValueError as error:
@@ -106,6 +107,10 @@ class RecorderNode(Node):
             ("all_namespaces", False, describe("record the topics of every namespace, not only "
                                                "those under the node's own (in / that is all)",
                                                read_only=True)),
+            ("qos_profile_overrides_path", "", describe(
+                "YAML file of QoS profiles by topic (history, depth, reliability, durability), "
+                "used instead of what the publishers offer, as rosbag2's "
+                "--qos-profile-overrides-path ('': none)", read_only=True)),
             ("realtime_priority", 0, describe(
                 "SCHED_FIFO priority (0: normal scheduling); beside a loop at a realtime "
                 "priority, one below it, or the loop starves the recorder and its publishers' "
@@ -171,9 +176,11 @@ class RecorderNode(Node):
             channel_id = self._writer.add_topic(
                 topic, type_name, offered_qos_profiles=[qos_to_record(q) for q in offered],
                 type_description_hash=str(publishers[0].topic_type_hash))
-            subscription = self._intake.create_subscription(
-                msg_type, topic, lambda _: None, subscription_qos(offered, self._queue_depth),
-                raw=True)
+            qos = subscription_qos(offered, self._queue_depth)
+            if topic in self._qos_overrides:
+                qos = with_overrides(qos, self._qos_overrides[topic])
+            subscription = self._intake.create_subscription(msg_type, topic, lambda _: None, qos,
+                                                            raw=True)
             self._recordings[topic] = _Recording(subscription, channel_id)
             self.get_logger().info(f"recording {topic} [{type_name}]")
 
