@@ -9,7 +9,7 @@ ROS2_CLI_INSTALLER ?= $(firstword $(wildcard ../shared/ros2-cli/install.sh /work
                         ../shared/ros2-cli/install.sh)
 ROS2_CLI := $(VENV)/opt/ros2-cli/.installed
 
-.PHONY: setup demo reproduce test bench clean
+.PHONY: setup demo reproduce compare test bench clean
 setup: $(STAMP) $(ROS2_CLI)
 
 $(STAMP): requirements.txt setup.py package.xml
@@ -27,6 +27,9 @@ demo: setup
 
 reproduce: setup
 	$(PY) -m svm_friction_ros.reproduce --out out/reproduction
+
+compare: setup
+	$(PY) -m svm_friction_ros.compare --out out/comparison
 
 test: setup
 	$(PY) -m pytest

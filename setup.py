@@ -39,6 +39,7 @@ setup(
             "svm_friction_pipeline = svm_friction_ros.pipeline:main",
             "bag_report = svm_friction_ros.bag_report:main",
             "reproduce_paper = svm_friction_ros.reproduce:main",
+            "compare_compensators = svm_friction_ros.compare:main",
         ],
     },
 )
