@@ -28,45 +28,21 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
-import tempfile
 
 import numpy as np
 from scipy.optimize import least_squares
 
 from .control import ControlOutput, PDSVMController
+from .files import read_json_document, write_atomically
+from .friction import checked_number, directional_pair, TABLE1_SIGMA0, TABLE1_SIGMA1
 from .svr import FORMAT_NAME as SVR_FORMAT_NAME, ModelFileError, SplineSVR
 
 FORMAT_NAME = "svm_friction_ros.compensator"
 FORMAT_VERSION = 1
 
-# The LuGre observer's dynamic parameters when none are given: Table 1 (σ0 and σ1 are the same
-# in both of its directional columns and in its nominal one).
-TABLE1_SIGMA0, TABLE1_SIGMA1 = 260.0, 0.6
 DEFAULT_SAMPLE_PERIOD = 1e-3
 SIDES = ("pos", "neg")
-
-
-def _number(name: str, value, minimum: float = -math.inf, strict: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}")
-    if value < minimum or (strict and value == minimum):
-        raise ValueError(f"{name} must be {'>' if strict else '≥'} {minimum:g}, got {value:g}")
-    return value
-
-
-def _pair(name: str, value, minimum: float = -math.inf, strict: bool = False):
-    if isinstance(value, (list, tuple, np.ndarray)):
-        if len(value) != 2:
-            raise ValueError(f"{name} must be a number or a (positive, negative) pair")
-        return (_number(f"{name}_pos", value[0], minimum, strict),
-                _number(f"{name}_neg", value[1], minimum, strict))
-    same = _number(name, value, minimum, strict)
-    return same, same
 
 
 def _sides(velocity, friction, sliding_only: bool):
@@ -146,8 +122,8 @@ class IntegralAction(_Law):
     SCALARS = ("ki", "integral_limit")
 
     def __init__(self, ki: float, integral_limit: float):
-        self.ki = _number("ki", ki, 0.0, strict=True)
-        self.integral_limit = _number("integral_limit", integral_limit, 0.0, strict=True)
+        self.ki = checked_number("ki", ki, 0.0, strict=True)
+        self.integral_limit = checked_number("integral_limit", integral_limit, 0.0, strict=True)
 
     @staticmethod
     def ki_for_pd(kp: float, kd: float) -> float:
@@ -161,8 +137,8 @@ class CoulombViscous(_Law):
     PAIRS = ("fc", "b")
 
     def __init__(self, fc, b):
-        self.fc = _pair("fc", fc)
-        self.b = _pair("b", b)
+        self.fc = directional_pair("fc", fc)
+        self.b = directional_pair("b", b)
 
     @classmethod
     def fit(cls, velocity, friction, sliding_only: bool = True) -> "CoulombViscous":
@@ -211,10 +187,10 @@ class StribeckMap(_Law):
     PAIRS = ("fc", "fs", "vs", "b")
 
     def __init__(self, fc, fs, vs, b):
-        self.fc = _pair("fc", fc, 0.0)
-        self.fs = _pair("fs", fs, 0.0)
-        self.vs = _pair("vs", vs, 0.0, strict=True)
-        self.b = _pair("b", b)
+        self.fc = directional_pair("fc", fc, 0.0)
+        self.fs = directional_pair("fs", fs, 0.0)
+        self.vs = directional_pair("vs", vs, 0.0, strict=True)
+        self.b = directional_pair("b", b)
         for side, suffix in enumerate(SIDES):
             if self.fc[side] > self.fs[side]:
                 raise ValueError(f"fc_{suffix} must not exceed fs_{suffix}, got "
@@ -313,9 +289,9 @@ class LuGreObserver(_Law):
         self.static = StribeckMap(fc, fs, vs, sigma2)
         self.fc, self.fs, self.vs = self.static.fc, self.static.fs, self.static.vs
         self.sigma2 = self.static.b
-        self.sigma0 = _number("sigma0", sigma0, 0.0, strict=True)
-        self.sigma1 = _number("sigma1", sigma1, 0.0)
-        self.sample_period = _number("sample_period", sample_period, 0.0, strict=True)
+        self.sigma0 = checked_number("sigma0", sigma0, 0.0, strict=True)
+        self.sigma1 = checked_number("sigma1", sigma1, 0.0)
+        self.sample_period = checked_number("sample_period", sample_period, 0.0, strict=True)
         self.z = 0.0
 
     @classmethod
@@ -366,9 +342,9 @@ class PIDController(PDSVMController):
                  compensation_input: str = "measured", torque_limit: float = math.inf,
                  integral_limit: float | None = None):
         super().__init__(kp, kd, reference, estimator, compensation_input, torque_limit)
-        self.ki = _number("ki", ki, 0.0, strict=True)
+        self.ki = checked_number("ki", ki, 0.0, strict=True)
         limit = torque_limit if integral_limit is None else integral_limit
-        self.integral_limit = _number("integral_limit", limit, 0.0, strict=True) \
+        self.integral_limit = checked_number("integral_limit", limit, 0.0, strict=True) \
             if math.isfinite(float(limit)) else math.inf
         self.reset()
 
@@ -427,28 +403,6 @@ def build_controller(compensator, kp: float, kd: float, reference, **options):
 # ----------------------------------------------------------------------------------------------
 # model files
 
-def _atomic_write(path: Path, text: str, overwrite: bool) -> Path:
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as stream:
-            stream.write(text)
-            stream.flush()
-            os.fsync(stream.fileno())
-        if overwrite:
-            os.replace(tmp, path)
-        else:
-            try:
-                os.link(tmp, path)      # atomic, and fails if path appeared meanwhile
-            except FileExistsError:
-                raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
-
-
 def compensator_document(compensator, training: dict | None = None) -> dict:
     """Return the model file's content for a compensator of any kind but "svr"."""
     kind = compensator_kind(compensator)
@@ -471,7 +425,7 @@ def save_compensator(compensator, path, overwrite: bool = False,
     if isinstance(compensator, SplineSVR):
         return compensator.save(path, overwrite=overwrite)
     text = json.dumps(compensator_document(compensator, training), indent=1, allow_nan=False)
-    return _atomic_write(path, text + "\n", overwrite)
+    return write_atomically(path, text + "\n", overwrite)
 
 
 def load_compensator(path):
@@ -486,21 +440,7 @@ def load_compensator(path):
     def bad(problem):
         return ModelFileError(f"{path}: {problem}")
 
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise bad("no such file") from None
-    except OSError as error:
-        raise bad(f"cannot read ({error.strerror or error})") from None
-    if not raw.strip():
-        raise bad("empty file")
-    try:
-        doc = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
-    except UnicodeDecodeError as error:
-        raise bad(f"not UTF-8 text, not a model file ({error.reason} at byte {error.start})") \
-            from None
-    except ValueError as error:     # json.JSONDecodeError is a ValueError
-        raise bad(f"corrupt or truncated JSON ({error})") from None
+    doc = read_json_document(path, bad)
     if not isinstance(doc, dict):
         raise bad("not a model file (top level is not a JSON object)")
     if doc.get("format") == SVR_FORMAT_NAME:
@@ -533,7 +473,3 @@ def load_compensator(path):
         return law.from_parameters(parameters)
     except ValueError as error:
         raise bad(f"kind {kind!r}: {error}") from None
-
-
-def _reject_constant(name):
-    raise ValueError(f"non-finite number {name}")

@@ -33,7 +33,12 @@ Directional = Union[float, Sequence[float]]
 _CONTINUATION_EXPONENT_CAP = 30.0
 
 
-def _checked(name: str, value, minimum: float, strict: bool) -> float:
+# Table 1's bristle stiffness and damping, the same in both of its directional columns and in
+# its nominal one (the compensators' LuGre observer uses them too)
+TABLE1_SIGMA0, TABLE1_SIGMA1 = 260.0, 0.6
+
+
+def checked_number(name: str, value, minimum: float = -math.inf, strict: bool = False) -> float:
     """Return a finite float ≥ minimum (> minimum if strict); bools are refused as numbers."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name} must be a number, got {value!r}")
@@ -63,16 +68,16 @@ def _flat_parameters(law) -> dict[str, float]:
     return flat
 
 
-def _directional(name: str, value: Directional, minimum: float,
-                 strict: bool) -> tuple[float, float]:
+def directional_pair(name: str, value: Directional, minimum: float = -math.inf,
+                     strict: bool = False) -> tuple[float, float]:
     """Return a (ẋ > 0, ẋ < 0) pair; a single number means the same value in both directions."""
     if isinstance(value, (list, tuple, np.ndarray)):
         if len(value) != 2:
             raise ValueError(f"{name} must be a number or a (positive, negative) pair, got "
                              f"{value!r}")
-        return (_checked(f"{name}_pos", value[0], minimum, strict),
-                _checked(f"{name}_neg", value[1], minimum, strict))
-    same = _checked(name, value, minimum, strict)
+        return (checked_number(f"{name}_pos", value[0], minimum, strict),
+                checked_number(f"{name}_neg", value[1], minimum, strict))
+    same = checked_number(name, value, minimum, strict)
     return same, same
 
 
@@ -89,23 +94,24 @@ class LuGreFriction:
 
     def __init__(self, sigma0: float, sigma1: float, sigma2: Directional,
                  alpha0: Directional, alpha1: Directional, alpha2: Directional):
-        self.sigma0 = _checked("sigma0", sigma0, 0.0, strict=True)
-        self.sigma1 = _checked("sigma1", sigma1, 0.0, strict=False)
-        self.sigma2 = _directional("sigma2", sigma2, 0.0, strict=False)
-        self.alpha0 = _directional("alpha0", alpha0, 0.0, strict=True)
-        self.alpha1 = _directional("alpha1", alpha1, 0.0, strict=False)
-        self.alpha2 = _directional("alpha2", alpha2, 0.0, strict=True)
+        self.sigma0 = checked_number("sigma0", sigma0, 0.0, strict=True)
+        self.sigma1 = checked_number("sigma1", sigma1, 0.0, strict=False)
+        self.sigma2 = directional_pair("sigma2", sigma2, 0.0, strict=False)
+        self.alpha0 = directional_pair("alpha0", alpha0, 0.0, strict=True)
+        self.alpha1 = directional_pair("alpha1", alpha1, 0.0, strict=False)
+        self.alpha2 = directional_pair("alpha2", alpha2, 0.0, strict=True)
 
     @classmethod
     def table1(cls) -> "LuGreFriction":
         """System 1 of the paper: Table 1, direction-dependent columns."""
-        return cls(sigma0=260.0, sigma1=0.6, sigma2=(0.0176, 0.0189), alpha0=(0.28, 0.29),
-                   alpha1=(0.06, 0.04), alpha2=(0.001, 0.01))
+        return cls(sigma0=TABLE1_SIGMA0, sigma1=TABLE1_SIGMA1, sigma2=(0.0176, 0.0189),
+                   alpha0=(0.28, 0.29), alpha1=(0.06, 0.04), alpha2=(0.001, 0.01))
 
     @classmethod
     def table1_nominal(cls) -> "LuGreFriction":
         """Table 1, nominal column (the same parameters in both directions)."""
-        return cls(sigma0=260.0, sigma1=0.6, sigma2=0.018, alpha0=0.285, alpha1=0.05, alpha2=0.01)
+        return cls(sigma0=TABLE1_SIGMA0, sigma1=TABLE1_SIGMA1, sigma2=0.018, alpha0=0.285,
+                   alpha1=0.05, alpha2=0.01)
 
     def as_parameters(self) -> dict[str, float]:
         """Flat parameter names and values, as ``friction_from_parameters`` accepts them."""
@@ -148,10 +154,10 @@ class StribeckFriction:
     DIRECTIONAL_PARAMETERS = ("b", "fs", "fc", "vs")
 
     def __init__(self, b: Directional, fs: Directional, fc: Directional, vs: Directional):
-        self.b = _directional("b", b, 0.0, strict=False)
-        self.fs = _directional("fs", fs, 0.0, strict=True)
-        self.fc = _directional("fc", fc, 0.0, strict=False)
-        self.vs = _directional("vs", vs, 0.0, strict=True)
+        self.b = directional_pair("b", b, 0.0, strict=False)
+        self.fs = directional_pair("fs", fs, 0.0, strict=True)
+        self.fc = directional_pair("fc", fc, 0.0, strict=False)
+        self.vs = directional_pair("vs", vs, 0.0, strict=True)
         for side, suffix in enumerate(("pos", "neg")):
             if self.fc[side] > self.fs[side]:
                 raise ValueError(f"fc_{suffix} must not exceed fs_{suffix} (the Stribeck curve "

@@ -49,15 +49,15 @@ from __future__ import annotations
 from bisect import bisect_right
 import json
 import math
-import os
 from pathlib import Path
-import tempfile
 import time
 
 import clarabel
 import numpy as np
 import osqp
 import scipy.sparse as sp
+
+from .files import read_json_document, write_atomically
 
 __all__ = ["spline_kernel", "SplineSVR", "ModelFileError", "FORMAT_NAME", "FORMAT_VERSION"]
 
@@ -577,28 +577,8 @@ class SplineSVR:
         Refuses to replace an existing file unless ``overwrite``; the file appears complete or not
         at all (written aside, then renamed).
         """
-        path = Path(path)
-        if path.exists() and not overwrite:
-            raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")
         text = json.dumps(self.to_dict(), indent=1, allow_nan=False)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-                f.write("\n")
-                f.flush()
-                os.fsync(f.fileno())
-            if overwrite:
-                os.replace(tmp, path)
-            else:
-                try:
-                    os.link(tmp, path)      # atomic and fails if path appeared meanwhile
-                except FileExistsError:
-                    raise FileExistsError(f"{path}: exists (pass overwrite=True to replace it)")
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-        return path
+        return write_atomically(path, text + "\n", overwrite)
 
     @classmethod
     def load(cls, path) -> "SplineSVR":
@@ -608,21 +588,7 @@ class SplineSVR:
         def bad(problem):
             return ModelFileError(f"{path}: {problem}")
 
-        try:
-            raw = path.read_bytes()
-        except FileNotFoundError:
-            raise bad("no such file") from None
-        except OSError as exc:
-            raise bad(f"cannot read ({exc.strerror or exc})") from None
-        if not raw.strip():
-            raise bad("empty file")
-        try:
-            doc = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
-        except UnicodeDecodeError as exc:
-            raise bad(f"not UTF-8 text, not a model file ({exc.reason} at byte {exc.start})") \
-                from None
-        except (json.JSONDecodeError, ValueError) as exc:
-            raise bad(f"corrupt or truncated JSON ({exc})") from None
+        doc = read_json_document(path, bad)
         return cls._from_dict(doc, bad)
 
     @classmethod
@@ -745,7 +711,3 @@ class SplineSVR:
         model.velocity_range_ = (float(vr[0]), float(vr[1]))
         model._build_fast_path()
         return model
-
-
-def _reject_constant(name):
-    raise ValueError(f"non-finite number {name}")
