@@ -8,7 +8,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 
 # the session's colcon build, a fixture of the modules that run the installed package
-from ros2_cli import colcon_install  # noqa: E402, F401
+from ros2_cli import colcon_install, Ros2Graph  # noqa: E402, F401
 from ros_harness import RosGraph, RosProbe  # noqa: E402
 
 from svm_friction_ros.launch import (DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,  # noqa: E402
@@ -28,5 +28,20 @@ def ros_graph(tmp_path):
 @pytest.fixture
 def ros_probe(ros_graph):
     probe = RosProbe(ros_graph)
+    yield probe
+    probe.close()
+
+
+@pytest.fixture
+def ros2_graph(colcon_install, tmp_path):  # noqa: F811 (colcon_install: the fixture above)
+    """Give a test a graph for the real `ros2` command line, after the session's colcon build."""
+    graph = Ros2Graph(colcon_install, tmp_path, daemon=True)
+    yield graph
+    graph.close()
+
+
+@pytest.fixture
+def ros2_probe(ros2_graph):
+    probe = RosProbe(ros2_graph, "ros2_cli_probe")
     yield probe
     probe.close()

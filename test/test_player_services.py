@@ -12,13 +12,11 @@ import threading
 import time
 
 import numpy as np
-import pytest
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
-# colcon_install (a fixture) comes from conftest.py
-from ros2_cli import Ros2Graph
-from ros_harness import RosProbe, wait_for
+# colcon_install, ros2_graph and ros2_probe (fixtures) come from conftest.py
+from ros_harness import wait_for
 from svm_friction_ros.bag import BagWriter
 from svm_friction_ros.bag.metadata import qos_profile_record
 from svm_friction_ros.nodes.player_node import PlaybackClock
@@ -154,20 +152,6 @@ def test_close_answers_queued_steps_with_none():
 
 
 # --- player_node through the ros2 command line --------------------------------------------------
-
-@pytest.fixture
-def ros2_graph(colcon_install, tmp_path):
-    graph = Ros2Graph(colcon_install, tmp_path, daemon=True)
-    yield graph
-    graph.close()
-
-
-@pytest.fixture
-def ros2_probe(ros2_graph):
-    probe = RosProbe(ros2_graph, "player_services_probe")
-    yield probe
-    probe.close()
-
 
 def write_state_bag(bag_dir, count: int):
     """/servo/state with position k at START_NS + k·10 ms: a message's position is its index."""

@@ -34,20 +34,6 @@ DURATION = 10.0      # sample time of the tracking runs [s]
 PROBE_DEPTH = 30_000  # 30 s of a 1 kHz topic: a probe behind the loop gets samples late, not lost
 
 
-@pytest.fixture
-def ros2_graph(colcon_install, tmp_path):
-    graph = Ros2Graph(colcon_install, tmp_path, daemon=True)
-    yield graph
-    graph.close()
-
-
-@pytest.fixture
-def ros2_probe(ros2_graph):
-    probe = RosProbe(ros2_graph, "cli_test_probe")
-    yield probe
-    probe.close()
-
-
 @contextmanager
 def listening(probe, qos=PROBE_DEPTH, **topics):
     """
