@@ -47,7 +47,6 @@ from pathlib import Path
 import random
 import signal
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -55,8 +54,8 @@ import time
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from svm_friction_ros.launch import (config_file, node_executable, ros_environment,  # noqa: E402
-                                     STOP_ESCALATION)
+from svm_friction_ros.launch import (config_file, node_executable, NodeRun,  # noqa: E402
+                                     ros_environment)
 
 BUDGET_US = 1000.0               # one sample at T = 1 ms
 POLL_S = 0.0001                  # the polled take's sleep between empty takes
@@ -103,37 +102,19 @@ def _parent_death_signal() -> None:
         pass
 
 
-class Child:
-    """One process started here, its output in `<out>/<name>.log`; stop() as NodeRun does."""
+class Child(NodeRun):
+    """A NodeRun that gets SIGTERM when this script dies and is stopped by stop_all()."""
 
     live: list["Child"] = []
 
     def __init__(self, name: str, command: list[str], env: dict, out: Path):
-        self.name = name
-        self.log_path = out / f"{name}.log"
-        self._log = open(self.log_path, "wb")
-        self.proc = subprocess.Popen(command, env=env, stdout=self._log, stderr=subprocess.STDOUT,
-                                     start_new_session=True, preexec_fn=_parent_death_signal)
+        super().__init__(name, command, env, out, preexec_fn=_parent_death_signal)
         Child.live.append(self)
 
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
     def stop(self) -> int | None:
-        """SIGINT, then SIGTERM, then SIGKILL, each after a grace period."""
-        for sig, grace in STOP_ESCALATION:
-            if not self.alive():
-                break
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(grace)
-            except subprocess.TimeoutExpired:
-                print(f"  {self.name} did not stop on {sig.name}", file=sys.stderr)
-        if not self._log.closed:
-            self._log.close()
         if self in Child.live:
             Child.live.remove(self)
-        return self.proc.returncode
+        return super().stop()
 
     def log_text(self) -> str:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""

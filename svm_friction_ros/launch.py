@@ -97,12 +97,13 @@ def sourced_environment(env: dict, *setup_scripts: Path) -> dict:
 class NodeRun:
     """One node process, its output in `<out>/<name>.log`."""
 
-    def __init__(self, name: str, command: list[str], env: dict, out: Path):
+    def __init__(self, name: str, command: list[str], env: dict, out: Path, preexec_fn=None):
         self.name = name
         self.log_path = out / f"{name}.log"
         self._log = open(self.log_path, "wb")
         self.proc = subprocess.Popen(command, env=env, stdout=self._log, stderr=subprocess.STDOUT,
-                                     start_new_session=True)  # our SIGINT reaches it only from us
+                                     start_new_session=True,  # our SIGINT reaches it only from us
+                                     preexec_fn=preexec_fn)
 
     def alive(self) -> bool:
         return self.proc.poll() is None
