@@ -428,7 +428,7 @@ def ros_free_costs(scale: float) -> dict:
     import numpy as np
     from svm_friction_ros.control import PDSVMController
     from svm_friction_ros.friction import LuGreFriction
-    from svm_friction_ros.nodes.common import joint_state, sample_stamp
+    from svm_friction_ros.nodes.common import joint_state, time_msg
     from svm_friction_ros.plant import ServoPlant
     from svm_friction_ros.reference import SineReference
     from svm_friction_ros.svr import SplineSVR
@@ -462,7 +462,7 @@ def ros_free_costs(scale: float) -> dict:
     plant_fill, controller_fill = [], []
     for k in range(samples):
         t0 = perf()
-        stamp = sample_stamp(k, 1_000_000)
+        stamp = time_msg(k * 1_000_000)     # as the plant stamps sample k
         state.header.stamp = stamp
         state.position[0] = state.velocity[0] = state.effort[0] = 0.1
         fric.header.stamp = stamp
@@ -492,7 +492,7 @@ def role_costs(args) -> int:
     from rclpy.experimental import EventsExecutor
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
-    from svm_friction_ros.nodes.common import joint_state, loop_qos, sample_stamp
+    from svm_friction_ros.nodes.common import joint_state, loop_qos, time_msg
 
     perf = time.perf_counter_ns
     node = rclpy.create_node("bench_costs")
@@ -523,7 +523,7 @@ def role_costs(args) -> int:
     for k in range(samples + 100):
         if stop.flag:
             return 1
-        stamp = sample_stamp(k, 1_000_000)
+        stamp = time_msg(k * 1_000_000)     # as the plant stamps sample k
         shift = k % len(topics)
         for slot, topic in enumerate(topics[shift:] + topics[:shift]):
             msg = messages[topic]

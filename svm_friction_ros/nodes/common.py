@@ -46,11 +46,6 @@ def time_msg(nanoseconds: int) -> Time:
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
-def sample_stamp(index: int, period_ns: int) -> Time:
-    """Stamp of sample k: the plant's sample time k·T since its start, exact in nanoseconds."""
-    return time_msg(index * period_ns)
-
-
 def stamp_ns(stamp: Time) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
