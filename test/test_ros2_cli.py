@@ -14,7 +14,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 import yaml
 
-# colcon_install (a fixture) comes from conftest.py
+# colcon_install, ros2_graph and ros2_probe (fixtures) come from conftest.py
 from ros2_cli import Ros2Graph
 from ros_harness import RosProbe
 from svm_friction_ros.control import PDSVMController
