@@ -26,7 +26,7 @@ import subprocess
 import sys
 import time
 
-from .loop_clock import CLOCK_MODES
+from .loop_core import CLOCK_MODES
 
 CONFIG_FILES = {1: "system1_lugre.yaml", 2: "system2_stribeck.yaml"}
 DISCOVERY_PROFILE = "fastdds_discovery.xml"

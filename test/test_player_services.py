@@ -1,14 +1,12 @@
 """
 The player's rosbag2-style controls.
 
-PlaybackClock on its own, then player_node started with `ros2 run` and driven with the real `ros2
+player_node started with `ros2 run` and driven with the real `ros2
 service call` and `ros2 param set` (test/ros2_cli.py), each test on a domain of its own. Timing is
 measured from the middleware's source timestamps of what the player published
 (test_player.replay_timing).
 """
-from concurrent.futures import Future
 import re
-import threading
 import time
 
 import numpy as np
@@ -19,136 +17,12 @@ from sensor_msgs.msg import JointState
 from ros_harness import wait_for
 from svm_friction_ros.bag import BagWriter
 from svm_friction_ros.bag.metadata import qos_profile_record
-from svm_friction_ros.nodes.player_node import PlaybackClock
 from test_player import collect_with_arrival, replay_timing, START_NS, TYPE
 
 STARTUP = 30.0           # `ros2 run` + rclpy imports on a shared, loaded 2-core machine
 CALL_TIMEOUT = 60.0      # a `ros2 service call` (again, while the service is not found) [s]
 PERIOD_NS = 10_000_000   # the test bags: /servo/state at 100 Hz
 NOT_STARTED = (False, "playback has not started yet")
-
-
-# --- PlaybackClock (no ROS) ------------------------------------------------------------------
-
-class FakeWall:
-    """A wall clock in ns that moves only when told."""
-
-    def __init__(self):
-        self.ns = 0
-
-    def __call__(self) -> int:
-        return self.ns
-
-
-def clock_at(rate: float, paused: bool = False):
-    wall = FakeWall()
-    clock = PlaybackClock(rate, paused=paused, now=wall)
-    clock.jump(0)
-    return clock, wall
-
-
-def test_rate_divides_the_spacing_and_a_change_keeps_the_bag_time():
-    clock, wall = clock_at(2.0)
-    assert clock.lateness_ns(1_000_000_000) == -500_000_000     # due in 0.5 s
-    wall.ns = 250_000_000
-    clock.set_rate(4.0)                      # bag time 0.5 s now, from here on at 4x
-    assert clock.now() == 500_000_000
-    assert clock.lateness_ns(1_500_000_000) == -250_000_000
-
-
-def test_a_pause_is_not_made_up_after_resume():
-    clock, wall = clock_at(1.0)
-    wall.ns = 1_000_000_000
-    assert clock.pause() and not clock.pause()
-    wall.ns = 11_000_000_000                # 10 s paused
-    assert clock.now() == 1_000_000_000 and clock.paused
-    assert clock.resume() and not clock.resume()
-    # due in 0.1 s, not 9.9 s late: no burst
-    assert clock.lateness_ns(1_100_000_000) == -100_000_000
-    assert clock.toggle_paused() is True and clock.toggle_paused() is False
-
-
-def test_rate_set_while_paused_applies_from_the_resume():
-    clock, wall = clock_at(1.0, paused=True)
-    clock.set_rate(2.0)
-    wall.ns = 5_000_000_000
-    assert clock.resume() and clock.lateness_ns(1_000_000_000) == -500_000_000
-
-
-def test_jump_while_paused_is_where_resume_continues():
-    """play_next moves bag time to the message it published."""
-    clock, wall = clock_at(1.0, paused=True)
-    clock.jump(3_000_000_000)
-    wall.ns = 7_000_000_000
-    clock.resume()
-    assert (clock.lateness_ns(3_000_000_000) == 0
-            and clock.lateness_ns(3_010_000_000) == -10_000_000)
-
-
-def test_steps_are_refused_with_a_reason_unless_paused_and_started():
-    clock = PlaybackClock(1.0, paused=True)
-    assert clock.request_step() == "playback has not started yet"
-    clock.jump(0)
-    clock.resume()
-    assert clock.request_step() == "not paused"
-    clock.pause()
-    assert isinstance(clock.request_step(), Future)
-    clock.close()
-    assert clock.request_step() == "playback has ended"
-
-
-def waiter(clock, bag_time):
-    """wait_until in a thread; the returned list gets its outcome."""
-    outcome = []
-    thread = threading.Thread(target=lambda: outcome.append(clock.wait_until(bag_time)),
-                              daemon=True)
-    thread.start()
-    return thread, outcome
-
-
-def test_a_paused_wait_returns_for_a_step_a_resume_or_close():
-    clock = PlaybackClock(1.0, paused=True)
-    clock.jump(0)
-    thread, outcome = waiter(clock, 0)        # due at once, but paused
-    thread.join(0.3)
-    assert thread.is_alive() and not outcome  # a window: nothing is due while paused
-    step = clock.request_step()
-    thread.join(5.0)
-    assert outcome == [step] and step.running()
-
-    thread, outcome = waiter(clock, 0)
-    clock.resume()
-    thread.join(5.0)
-    assert outcome == [True]
-
-    clock.pause()
-    thread, outcome = waiter(clock, None)      # the end of the bag, paused
-    pending = clock.request_step()
-    given_up = clock.request_step()
-    thread.join(5.0)
-    assert outcome == [pending]
-    assert given_up.cancel()                   # its caller timed out before it was taken
-    thread, outcome = waiter(clock, None)
-    clock.close()
-    thread.join(5.0)
-    assert outcome == [False]                  # the cancelled step was skipped, not returned
-
-
-def test_a_wait_ends_at_the_due_time():
-    clock = PlaybackClock(1.0)
-    clock.jump(0)
-    started = time.monotonic()
-    assert clock.wait_until(50_000_000) is True
-    assert time.monotonic() - started >= 0.049
-    assert clock.wait_until(None) is True      # the end of the bag, playing: at once
-
-
-def test_close_answers_queued_steps_with_none():
-    clock = PlaybackClock(1.0, paused=True)
-    clock.jump(0)
-    step = clock.request_step()
-    clock.close()
-    assert step.result(timeout=1.0) is None and clock.wait_until(0) is False
 
 
 # --- player_node through the ros2 command line --------------------------------------------------

@@ -21,7 +21,6 @@ from typing import NamedTuple
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.clock import Clock, ClockType
@@ -34,6 +33,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from svm_friction_ros.files import ensure_writable
+from svm_friction_ros.loop_core import MicrosecondHistogram  # noqa: F401 (controller_node)
 
 JOINT_NAME = "servo"
 EXECUTORS = ("events", "single_threaded")
@@ -327,51 +327,6 @@ def check_positive(name: str, value) -> float:
 
 
 # --- statistics -----------------------------------------------------------------------------
-
-class MicrosecondHistogram:
-    """
-    Durations in 1 µs bins up to a ceiling (above it: one overflow bin, and the exact max).
-
-    Constant memory however long the run, so a 10-minute loop does not grow, and exact
-    percentiles to 1 µs for the whole run or for a one-second window.
-    """
-
-    def __init__(self, ceiling_us: int = 20_000):
-        self.counts = np.zeros(ceiling_us + 1, dtype=np.int64)
-        self.maximum_us = 0.0
-
-    def add(self, duration_ns: int) -> None:
-        us = duration_ns * 1e-3
-        self.counts[min(max(int(us), 0), self.counts.size - 1)] += 1
-        if us > self.maximum_us:
-            self.maximum_us = us
-
-    def merge_into(self, total: "MicrosecondHistogram") -> None:
-        total.counts += self.counts
-        total.maximum_us = max(total.maximum_us, self.maximum_us)
-
-    def reset(self) -> None:
-        self.counts[:] = 0
-        self.maximum_us = 0.0
-
-    @property
-    def count(self) -> int:
-        return int(self.counts.sum())
-
-    def percentile_us(self, q: float) -> float:
-        """Upper edge of the bin holding the q-th percentile (NaN when empty)."""
-        cumulative = np.cumsum(self.counts)
-        if cumulative[-1] == 0:
-            return math.nan
-        index = int(np.searchsorted(cumulative, q / 100.0 * cumulative[-1]))
-        return min(float(index + 1),
-                   self.maximum_us) if index < self.counts.size - 1 else self.maximum_us
-
-    def summary(self, prefix: str) -> dict:
-        return {f"{prefix}_p50_us": self.percentile_us(50),
-                f"{prefix}_p99_us": self.percentile_us(99),
-                f"{prefix}_max_us": self.maximum_us if self.count else math.nan}
-
 
 def steady_timer(node, period: float, callback):
     """

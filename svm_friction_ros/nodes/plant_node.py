@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 import sys
 import time
-from typing import NamedTuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
@@ -33,11 +32,12 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from svm_friction_ros.friction import friction_from_parameters
-from svm_friction_ros.loop_clock import CLOCK_MODES, DeadlineClock, PacedClock
+from svm_friction_ros.loop_core import (CLOCK_MODES, DeadlineClock, held_command,
+                                        LoopStatistics, PacedClock, ReceivedCommand)
 from svm_friction_ros.nodes.common import (check_choice, declare_loop_parameters, describe,
                                            diagnostic_status, joint_state, loop_publisher,
-                                           loop_subscription, MicrosecondHistogram,
-                                           publish_if_read, reduce_timer_slack, run_node, stamp_ns,
+                                           loop_subscription, publish_if_read,
+                                           reduce_timer_slack, run_node, stamp_ns,
                                            steady_timer, time_msg, write_report)
 from svm_friction_ros.plant import (DEFAULT_VELOCITY_LIMIT, HardwareOptions, PlantTripped,
                                     ServoPlant)
@@ -51,106 +51,6 @@ DEFAULT_MASS = {"lugre": 0.0022, "lugre_nominal": 0.0022, "stribeck": 0.0026}
 PUBLISH_TIME_RING = 256
 # what a recorder must have subscribed to before sample 0, so a bag holds the run from its start
 GATE_SETTLE_S = 0.5
-
-
-class ReceivedCommand(NamedTuple):
-    index: int          # the sample whose state this command answers
-    torque: float       # 0.0 for a non-finite command
-    received_ns: int    # time.monotonic_ns() on arrival
-
-
-class LoopStatistics:
-    """
-    Per-sample loop figures for a one-second window and for the whole run.
-
-    Histograms, not sample lists, so memory stays constant over long runs.
-    """
-
-    COUNTERS = ("samples", "commanded", "fresh", "bad_commands", "watchdog_samples",
-                "command_timeouts", "overruns", "command_wait_ns")
-    HISTOGRAMS = ("period", "jitter", "round_trip")
-
-    def __init__(self):
-        self._window = self._new_window()
-        self.total = self._new_window()
-        self.published = 0
-        self.max_command_age_samples = 0
-
-    @classmethod
-    def _new_window(cls) -> dict:
-        window = dict.fromkeys(cls.COUNTERS, 0)
-        window.update({name: MicrosecondHistogram() for name in cls.HISTOGRAMS})
-        return window
-
-    def sample(self, period_ns: int | None, target_ns: int, commanded: bool, fresh: bool,
-               watchdog: bool, command_age: int) -> None:
-        """One integrated interval; `commanded`: a command had arrived at all by then."""
-        window = self._window
-        window["samples"] += 1
-        window["commanded"] += commanded
-        window["fresh"] += fresh
-        window["watchdog_samples"] += watchdog
-        if period_ns is not None:
-            window["period"].add(period_ns)
-            window["jitter"].add(abs(period_ns - target_ns))
-        self.max_command_age_samples = max(self.max_command_age_samples, command_age)
-
-    def count(self, name: str) -> None:
-        self._window[name] += 1
-
-    def round_trip(self, duration_ns: int) -> None:
-        self._window["round_trip"].add(duration_ns)
-
-    def waited(self, duration_ns: int) -> None:
-        """Paced: how long the plant waited for a command (state published → command arrived)."""
-        self._window["command_wait_ns"] += duration_ns
-
-    def restart(self) -> None:
-        """
-        Forget everything so far.
-
-        The run's figures then cover the controlled part only, not the seconds before a controller
-        connected.
-        """
-        self._window, self.total = self._new_window(), self._new_window()
-        self.max_command_age_samples = 0
-
-    def roll_window(self) -> dict:
-        """Close the current window: add it to the run totals and return it."""
-        window, self._window = self._window, self._new_window()
-        for name in self.COUNTERS:
-            self.total[name] += window[name]
-        for name in self.HISTOGRAMS:
-            window[name].merge_into(self.total[name])
-        return window
-
-    @staticmethod
-    def rates(window: dict, seconds: float, period_s: float) -> dict:
-        """
-        Return the figures of a window (or of the run's totals).
-
-        Rate, real-time factor, fresh fraction, the fraction of the time spent waiting for
-        commands, and timing percentiles.
-        """
-        commanded = window["commanded"]
-        rate = window["samples"] / seconds if seconds > 0 else math.nan
-        figures = {"achieved_rate_hz": rate, "real_time_factor": rate * period_s,
-                   "fresh_command_fraction": window["fresh"] / commanded if commanded
-                   else math.nan,
-                   "command_wait_fraction": window["command_wait_ns"] * 1e-9 / seconds
-                   if seconds > 0 else math.nan}
-        figures.update(window["jitter"].summary("period_jitter"))
-        figures["period_max_us"] = (window["period"].maximum_us if window["period"].count
-                                    else math.nan)
-        figures.update(window["round_trip"].summary("round_trip"))
-        return figures
-
-    def counters(self) -> dict:
-        """Run totals up to the last closed window."""
-        counters = {name: self.total[name] for name in self.COUNTERS}
-        counters.update(published=self.published,
-                        max_command_age_samples=self.max_command_age_samples)
-        return counters
 
 
 class PlantNode(Node):
@@ -519,15 +419,12 @@ class PlantNode(Node):
         if not self._running:
             return
         plant = self._plant
-        command = self._latest
-        fresh = command is not None and command.index == plant.sample_index
-        silent = command is None or now_ns - command.received_ns > self._watchdog_ns
-        self._update_watchdog(silent and command is not None)
-        torque = 0.0 if silent else command.torque
-        age = 0 if silent else plant.sample_index + 1 - command.index
+        commanded = self._latest is not None
+        held = held_command(self._latest, plant.sample_index, now_ns, self._watchdog_ns)
+        self._update_watchdog(held.silent and commanded)
         self.stats.sample(period_ns if plant.sample_index > 0 else None, self._period_ns,
-                          command is not None, fresh, silent and command is not None, age)
-        self._step(torque)
+                          commanded, held.fresh, held.silent and commanded, held.age)
+        self._step(held.torque)
 
     def _update_watchdog(self, tripped: bool) -> None:
         if tripped and not self._watchdog_tripped:
