@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple, Optional, Protocol
 
+from .validation import positive
+
 
 class FrictionEstimator(Protocol):
     """What the controller needs from the SVR: a fast scalar prediction f̂(v)."""
@@ -38,13 +40,6 @@ class ControlOutput(NamedTuple):
 COMPENSATION_INPUTS = ("measured", "desired")
 
 
-def _gain(name: str, value: float) -> float:
-    value = float(value)
-    if not (math.isfinite(value) and value > 0.0):
-        raise ValueError(f"{name} must be a finite number > 0, got {value}")
-    return value
-
-
 class PDSVMController:
     """
     u = −kp·e − kd·ė + f̂(v), e = x − x_d, ė = ẋ − ẋ_d, then clipped to ±torque_limit.
@@ -70,7 +65,7 @@ class PDSVMController:
 
     @kp.setter
     def kp(self, value: float) -> None:
-        self._kp = _gain("kp", value)
+        self._kp = positive("kp", value)
 
     @property
     def kd(self) -> float:
@@ -78,11 +73,11 @@ class PDSVMController:
 
     @kd.setter
     def kd(self, value: float) -> None:
-        self._kd = _gain("kd", value)
+        self._kd = positive("kd", value)
 
     def set_gains(self, kp: float, kd: float) -> None:
         """Change both gains at once; neither changes if either is invalid."""
-        kp, kd = _gain("kp", kp), _gain("kd", kd)
+        kp, kd = positive("kp", kp), positive("kd", kd)
         self._kp, self._kd = kp, kd
 
     @property

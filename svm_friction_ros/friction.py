@@ -25,6 +25,8 @@ from typing import Sequence, Union
 
 import numpy as np
 
+from .validation import checked_number
+
 Directional = Union[float, Sequence[float]]
 
 # The Stribeck branches are continued smoothly past v = 0 so that the integrator can locate a
@@ -36,19 +38,6 @@ _CONTINUATION_EXPONENT_CAP = 30.0
 # Table 1's bristle stiffness and damping, the same in both of its directional columns and in
 # its nominal one (the compensators' LuGre observer uses them too)
 TABLE1_SIGMA0, TABLE1_SIGMA1 = 260.0, 0.6
-
-
-def checked_number(name: str, value, minimum: float = -math.inf, strict: bool = False) -> float:
-    """Return a finite float ≥ minimum (> minimum if strict); bools are refused as numbers."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}")
-    if value < minimum or (strict and value == minimum):
-        relation = ">" if strict else "≥"
-        raise ValueError(f"{name} must be {relation} {minimum:g}, got {value:g}")
-    return value
 
 
 def _by_direction(positive: np.ndarray, pair: tuple[float, float]) -> np.ndarray:

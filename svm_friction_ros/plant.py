@@ -31,6 +31,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from .friction import LuGreFriction, StribeckFriction
+from .validation import checked_number, non_negative, positive
 
 # Relative-plus-absolute error per integrator step: |error_i| ≤ tolerance·(1 + |state_i|).
 DEFAULT_TOLERANCE = 1e-10
@@ -44,11 +45,6 @@ DEFAULT_VELOCITY_LIMIT = 50.0
 
 class PlantTripped(RuntimeError):
     """The emulated servo stopped: over-speed, or dynamics too stiff to integrate in a sample."""
-
-
-def _is_real(value) -> bool:
-    """Return a plain int or float (numpy floats included), not a bool."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -77,17 +73,13 @@ class HardwareOptions:
 
     def __post_init__(self):
         for name in ("torque_limit", "velocity_limit"):
-            value = getattr(self, name)
-            if not (_is_real(value) and value > 0.0):
-                raise ValueError(f"{name} must be > 0 (inf = none), got {value!r}")
+            positive(name, getattr(self, name), allow_inf=True)     # inf: none
         for name in ("encoder_resolution", "position_noise", "velocity_noise"):
-            value = getattr(self, name)
-            if not (_is_real(value) and math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{name} must be finite and ≥ 0, got {value!r}")
+            non_negative(name, getattr(self, name))
         if not isinstance(self.velocity_from_encoder, bool):
             raise ValueError("velocity_from_encoder must be a bool, got "
                              f"{self.velocity_from_encoder!r}")
-        if not (_is_real(self.seed) and isinstance(self.seed, int) and self.seed >= 0):
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be an integer ≥ 0, got {self.seed!r}")
 
 
@@ -272,11 +264,9 @@ class ServoPlant:
                  velocity: float = 0.0, tolerance: float = DEFAULT_TOLERANCE):
         for name, value in (("mass", mass), ("sample_period", sample_period),
                             ("tolerance", tolerance)):
-            if not (_is_real(value) and math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+            positive(name, value)
         for name, value in (("position", position), ("velocity", velocity)):
-            if not (_is_real(value) and math.isfinite(value)):
-                raise ValueError(f"initial {name} must be finite, got {value!r}")
+            checked_number(f"initial {name}", value)
         if not isinstance(hardware, HardwareOptions):
             raise ValueError(f"hardware must be a HardwareOptions, got {hardware!r}")
         if isinstance(friction, LuGreFriction):

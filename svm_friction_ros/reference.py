@@ -12,28 +12,16 @@ from dataclasses import dataclass
 import math
 from typing import Sequence
 
-
-def _finite(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value}")
-    return value
-
-
-def _positive(name: str, value: float) -> float:
-    value = _finite(name, value)
-    if value <= 0.0:
-        raise ValueError(f"{name} must be > 0, got {value}")
-    return value
+from .validation import checked_number, positive
 
 
 class SineReference:
     """x_d = A·sin(ω t) + offset; the paper's experiments use A = 1 rad, ω = 1 rad/s."""
 
     def __init__(self, amplitude: float = 1.0, frequency: float = 1.0, offset: float = 0.0):
-        self.amplitude = _finite("amplitude", amplitude)
-        self.frequency = _positive("frequency", frequency)
-        self.offset = _finite("offset", offset)
+        self.amplitude = checked_number("amplitude", amplitude)
+        self.frequency = positive("frequency", frequency)
+        self.offset = checked_number("offset", offset)
 
     def sample(self, t: float) -> tuple[float, float, float]:
         phase = self.frequency * t
@@ -82,10 +70,10 @@ class VelocityStaircase:
                  dwell: float = 2.0, transition: float = 0.5, start_position: float = 0.0):
         if len(levels) == 0:
             raise ValueError("levels must hold at least one velocity")
-        self.levels = tuple(sorted(_positive("level", abs(level)) for level in levels))
-        self.dwell = _positive("dwell", dwell)
-        self.transition = _positive("transition", transition)
-        self.start_position = _finite("start_position", start_position)
+        self.levels = tuple(sorted(positive("level", abs(level)) for level in levels))
+        self.dwell = positive("dwell", dwell)
+        self.transition = positive("transition", transition)
+        self.start_position = checked_number("start_position", start_position)
         plateau_velocities = [s * level for level in self.levels for s in (1.0, -1.0)]
         # Segment table: (start time, start position, v0, v1, is_blend) per blend and plateau.
         self._segments: list[tuple[float, float, float, float, bool]] = []

@@ -33,6 +33,8 @@ import math
 
 import numpy as np
 
+from .validation import checked_number, non_negative, positive
+
 
 @dataclass(frozen=True)
 class StabilityReport:
@@ -78,11 +80,9 @@ def stability_report(mass: float, epsilon: float, max_acceleration: float,
                      kp: float, kd: float) -> StabilityReport:
     """Conditions (19)-(20), λ1..λ4 of (24)/(26) and the bounds for the given plant and gains."""
     for name, value in (("mass", mass), ("kp", kp), ("kd", kd)):
-        if not (math.isfinite(value) and value > 0.0):
-            raise ValueError(f"{name} must be a finite number > 0, got {value}")
+        positive(name, value)
     for name, value in (("epsilon", epsilon), ("max_acceleration", max_acceleration)):
-        if not (math.isfinite(value) and value >= 0.0):
-            raise ValueError(f"{name} must be a finite number >= 0, got {value}")
+        non_negative(name, value)
     m = float(mass)
     lambda4 = epsilon + m * max_acceleration                     # bound (18) on |ρ|
     kp_required = max(2.0 * m, 0.5 * lambda4)                    # (19)
@@ -119,10 +119,9 @@ def sampled_loop_spectral_radius(mass: float, kp: float, kd: float, period: floa
     only dissipates, is left out.
     """
     for name, value in (("mass", mass), ("period", period)):
-        if not (math.isfinite(value) and value > 0.0):
-            raise ValueError(f"{name} must be a finite number > 0, got {value}")
-    if not (math.isfinite(kp) and math.isfinite(kd)):
-        raise ValueError(f"kp and kd must be finite, got {kp}, {kd}")
+        positive(name, value)
+    checked_number("kp", kp)
+    checked_number("kd", kd)
     if delay_samples < 0:
         raise ValueError(f"delay_samples must be >= 0, got {delay_samples}")
     T, m, d = float(period), float(mass), int(delay_samples)

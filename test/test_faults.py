@@ -230,7 +230,7 @@ def test_loop_nodes_refuse_an_unwritable_report_file_at_start(ros_graph, tmp_pat
 
 @pytest.mark.parametrize("node, params, says", [
     ("controller_node", {"kp": -1.0}, "kp out of range Min: 0.0"),
-    ("controller_node", {"kp": 0.0}, "kp must be a finite number > 0, got 0.0"),
+    ("controller_node", {"kp": 0.0}, "kp must be > 0, got 0"),
     ("controller_node", {"compensation": "svm"}, "compensation svm needs a model_path"),
     ("plant_node", {"watchdog_timeout": 0.0}, "watchdog_timeout"),
     ("plant_node", {"hardware.position_noise": -1.0}, "hardware.position_noise out of range"),

@@ -1,7 +1,7 @@
 """
 What the plant and controller nodes share.
 
-Sample stamps, QoS, executors, parameter checks, loop statistics and diagnostics.
+Sample stamps, QoS, executors, the node lifecycle, parameter descriptors and diagnostics.
 
 Kept in one place so that both ends of the loop agree on the stamp ↔ sample mapping and on the
 QoS of the latency-critical topics.
@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import ctypes
 import json
-import math
 import os
 from pathlib import Path
 import signal
@@ -34,6 +33,7 @@ from sensor_msgs.msg import JointState
 
 from svm_friction_ros.files import ensure_writable
 from svm_friction_ros.loop_core import MicrosecondHistogram  # noqa: F401 (controller_node)
+from svm_friction_ros.validation import choice, positive
 
 JOINT_NAME = "servo"
 EXECUTORS = ("events", "single_threaded")
@@ -270,7 +270,7 @@ def declare_loop_parameters(node) -> LoopOptions:
         read_only=True)).value
     report_file = declare("report_file", "", describe(
         "write the end-of-run figures here as JSON ('' : none)", read_only=True)).value
-    check_choice("executor", executor, EXECUTORS)
+    choice("executor", executor, EXECUTORS)
     check_report_file(report_file)
     apply_scheduling_or_warn(node, cpu, priority)
     return LoopOptions(executor, report_file)
@@ -314,19 +314,8 @@ def declare_all(node, declarations) -> None:
         node.declare_parameter(name, default, descriptor)
 
 
-def check_choice(name: str, value, choices) -> None:
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
+check_choice, check_positive = choice, positive   # controller_node's names for now
 
-
-def check_positive(name: str, value) -> float:
-    value = float(value)
-    if not (math.isfinite(value) and value > 0.0):
-        raise ValueError(f"{name} must be a finite number > 0; got {value}")
-    return value
-
-
-# --- statistics -----------------------------------------------------------------------------
 
 def steady_timer(node, period: float, callback):
     """
