@@ -20,8 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 import numpy as np
 
-from .compensators import (build_controller, CoulombViscous, IntegralAction, LuGreObserver,
-                           NoCompensation, save_compensator, StribeckMap)
+from .compensators import build_controller, IntegralAction, NoCompensation, save_compensator
 from .identification import pairs_from_friction
 from .metrics import compute_metrics, DEFAULT_WINDOW
 from .plant import ServoPlant
@@ -29,6 +28,7 @@ from .reference import SineReference
 from .reproduce import fit_friction_model, PAPER_KD, PAPER_KP, run_experiment, SAMPLE_PERIOD, \
     SYSTEMS
 from .simulation import simulate, Trajectory
+from .training import identify_laws
 
 # The PID's integral clamp: |ki·I| ≤ this, a torque limit above the largest friction of either
 # system (0.6 N·m), so it bounds windup without limiting the compensation.
@@ -68,16 +68,11 @@ class Comparison:
 def identify(trajectory: Trajectory) -> dict:
     """Return every compensator identified from one PD run's (true velocity, friction) pairs."""
     pairs = pairs_from_friction(trajectory.velocity, trajectory.friction)
-    coulomb = CoulombViscous.fit(pairs.velocity, pairs.friction)
-    stribeck = StribeckMap.fit(pairs.velocity, pairs.friction, start=coulomb)
     svm, _ = fit_friction_model(trajectory)
     return {"pd": NoCompensation(),
             "pid": IntegralAction(IntegralAction.ki_for_pd(PAPER_KP, PAPER_KD),
                                   PID_INTEGRAL_LIMIT),
-            "coulomb_viscous": coulomb, "stribeck": stribeck,
-            "lugre_observer": LuGreObserver.from_stribeck(stribeck,
-                                                          sample_period=SAMPLE_PERIOD),
-            "svm": svm}
+            **identify_laws(pairs.velocity, pairs.friction, SAMPLE_PERIOD), "svm": svm}
 
 
 def run(system: str, compensator, duration: float) -> Trajectory:

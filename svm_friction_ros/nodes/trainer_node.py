@@ -1,11 +1,14 @@
 """
-Offline trainer: a recorded bag in, an SVR model file and a training report out, then exit.
+Offline trainer: a recorded bag in, model files and training reports out, then exit.
 
     ros2 run svm_friction_ros trainer_node --ros-args -p bag:=runs/pd -p model_path:=friction.json
+    trainer_node runs/pd --model-path out/system1.json --kind all
 
-Every parameter can also be given as a plain argument
-(``trainer_node runs/pd --model-path m.json``), which is how the project's commands call it. The
-fit itself is ROS-free (`training.train`).
+``kind`` chooses what is fitted on the bag's pairs: the SVR (default), one of the laws the
+controller's ``compensator`` also names, or all of them, each written to
+``<stem>.<kind>.json`` beside ``model_path``. Every parameter can also be given as a plain
+argument (``trainer_node runs/pd --model-path m.json``), which is how the project's commands call
+it. The fit itself is ROS-free (`training.train`).
 """
 from __future__ import annotations
 
@@ -21,28 +24,34 @@ from rclpy.parameter import Parameter
 
 from svm_friction_ros.bag.joint_states import read_joint_states
 from svm_friction_ros.bag.reader import BagError, BagReader
+from svm_friction_ros.compensators import save_compensator
 from svm_friction_ros.files import ensure_writable
 from svm_friction_ros.identification import (pairs_from_dynamics, pairs_from_friction,
                                              pairs_from_staircase)
 from svm_friction_ros.nodes.common import create_or_report, describe
 from svm_friction_ros.topics import FRICTION, REFERENCE, STATE
-from svm_friction_ros.training import train
+from svm_friction_ros.training import MODEL_KINDS, train
 
 SOURCES = ("friction", "dynamics", "staircase")
+KINDS = (*MODEL_KINDS, "all")
 
 # name: (default, help[, (low, high)]); the ROS parameter names, also the --dashed-names of the
 # arguments. Topic names are resolved in the node's namespace, as the loop's nodes resolve them.
 PARAMETERS = {
     "bag": ("", "bag folder (or .mcap file) to read"),
-    "model_path": ("", "model file to write (JSON, see README)"),
-    "report_path": ("", "training report to write (default: <model_path>.report.json)"),
+    "model_path": ("", "model file to write (JSON, see README); kind all: <stem>.<kind>.json "
+                       "beside it, one per kind"),
+    "report_path": ("", "training report to write (default: <model file>.report.json; kind all: "
+                        "always that, one per model)"),
+    "kind": ("svm", "what to fit and write: " + " | ".join(KINDS)),
     "overwrite": (False, "replace an existing model or report"),
     "source": ("friction", "where the pairs come from: " + " | ".join(SOURCES)),
     "state_topic": (STATE, "JointState topic: measured velocity, effort = applied torque"),
     "friction_topic": (FRICTION, "JointState topic: velocity, effort = true friction"),
     "reference_topic": (REFERENCE, "JointState topic: velocity = reference velocity"),
     "inertia": (0.0022, "m̂ for source=dynamics [kg m²]", (1e-6, 1e3)),
-    "sample_period": (0.001, "sample period of the log [s], for source=dynamics", (1e-4, 0.1)),
+    "sample_period": (0.001, "sample period of the log [s], for source=dynamics and the LuGre "
+                             "observer's step (the loop's T)", (1e-4, 0.1)),
     "C": (1e5, "SVR trade-off C of (9)", (1e-6, 1e12)),
     "epsilon": (1e-4, "SVR tube width ε of (9)", (0.0, 1e3)),
     "bins": (0, "mean pair per velocity bin and direction (0 = off)", (0, 1_000_000)),
@@ -74,14 +83,15 @@ class TrainerNode(Node):
 
     def run(self) -> None:
         s = self.settings
-        bag, model_path = Path(s["bag"]), Path(s["model_path"])
+        bag = Path(s["bag"])
         if not s["bag"] or not s["model_path"]:
             raise TrainerError("both bag and model_path are required")
         if s["source"] not in SOURCES:
             raise TrainerError(f"source must be one of {', '.join(SOURCES)}; got {s['source']!r}")
-        report_path = Path(s["report_path"] or f"{model_path}.report.json")
-        check_writable(model_path, s["overwrite"])
-        check_writable(report_path, s["overwrite"])
+        targets = self.targets()
+        for paths in targets.values():
+            for path in paths:
+                check_writable(path, s["overwrite"])
 
         with BagReader(bag) as reader:
             pairs = self.extract_pairs(reader)
@@ -93,12 +103,38 @@ class TrainerNode(Node):
                                + ("all" if s["decimate"] == 1 and not s["bins"]
                                   else "a reduced set"))
         with Progress(self.get_logger()):
-            model, report = train(pairs, C=s["C"], epsilon=s["epsilon"], bins=s["bins"],
-                                  decimate=s["decimate"])
-        model.save(model_path, overwrite=s["overwrite"])
-        report_path.write_text(report.to_json() + "\n")
-        self.get_logger().info(f"model written to {model_path}, report to {report_path}\n"
-                               + report.to_text())
+            try:
+                fitted = train(pairs, tuple(targets), C=s["C"], epsilon=s["epsilon"],
+                               bins=s["bins"], decimate=s["decimate"],
+                               sample_period=s["sample_period"])
+            except ValueError as error:
+                raise TrainerError(f"{bag}: cannot fit: {error}") from None
+        notes = {"bag": str(bag), "source": pairs.source, "pairs": len(pairs)}
+        for kind, (model, report) in fitted.items():
+            model_path, report_path = targets[kind]
+            save_compensator(model, model_path, overwrite=s["overwrite"], training=notes)
+            report_path.write_text(report.to_json() + "\n")
+            self.get_logger().info(f"{kind} model written to {model_path}, report to "
+                                   f"{report_path}\n" + report.to_text())
+        if len(fitted) > 1:
+            self.get_logger().info("wrote " + ", ".join(str(targets[kind][0])
+                                                        for kind in fitted))
+
+    def targets(self) -> dict[str, tuple[Path, Path]]:
+        """Return {kind: (model file, report file)} of what this run writes."""
+        s = self.settings
+        model_path = Path(s["model_path"])
+        if s["kind"] not in KINDS:
+            raise TrainerError(f"kind must be one of {', '.join(KINDS)}; got {s['kind']!r}")
+        if s["kind"] != "all":
+            return {s["kind"]: (model_path,
+                                Path(s["report_path"] or f"{model_path}.report.json"))}
+        if s["report_path"]:
+            raise TrainerError("kind all writes one report beside each model file "
+                               "(<model file>.report.json); leave report_path empty")
+        paths = {kind: model_path.with_name(f"{model_path.stem}.{kind}.json")
+                 for kind in MODEL_KINDS}
+        return {kind: (path, Path(f"{path}.report.json")) for kind, path in paths.items()}
 
     def extract_pairs(self, reader: BagReader):
         s = self.settings
