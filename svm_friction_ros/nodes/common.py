@@ -248,43 +248,6 @@ def apply_scheduling(cpu: int, priority: int) -> None:
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))  # PermissionError
 
 
-class LoopOptions(NamedTuple):
-    executor: str
-    report_file: str
-
-
-def declare_loop_parameters(node) -> LoopOptions:
-    """
-    Return the read-only parameters both loop nodes share: executor, CPU, priority, report.
-
-    Applies the scheduling ones at once.
-    """
-    declare = node.declare_parameter
-    executor = declare("executor", "events", describe(
-        "events (C++ EventsExecutor) or single_threaded (rclpy's default)", read_only=True,
-        choices=EXECUTORS)).value
-    cpu = declare("cpu", -1, describe("pin the process to this CPU (-1: no pinning)", low=-1,
-                                      high=1023, integer=True, read_only=True)).value
-    priority = declare("realtime_priority", 0, describe(
-        "SCHED_FIFO priority of the process (0: normal scheduling)", low=0, high=99, integer=True,
-        read_only=True)).value
-    report_file = declare("report_file", "", describe(
-        "write the end-of-run figures here as JSON ('' : none)", read_only=True)).value
-    choice("executor", executor, EXECUTORS)
-    check_report_file(report_file)
-    apply_scheduling_or_warn(node, cpu, priority)
-    return LoopOptions(executor, report_file)
-
-
-def apply_scheduling_or_warn(node, cpu: int, priority: int) -> None:
-    """apply_scheduling; where the user may not raise the priority, say so and run normally."""
-    try:
-        apply_scheduling(cpu, priority)
-    except PermissionError:
-        node.get_logger().warn(f"realtime_priority {priority}: not permitted for this user "
-                               "(needs root or CAP_SYS_NICE / rtprio limits); normal scheduling")
-
-
 # --- parameters ---------------------------------------------------------------------------------
 
 def describe(description: str, *, low: float | None = None, high: float | None = None,
@@ -303,15 +266,84 @@ def describe(description: str, *, low: float | None = None, high: float | None =
     return descriptor
 
 
-def declare_all(node, declarations) -> None:
+class Param(NamedTuple):
     """
-    Declare (name, default, descriptor) triples.
+    One row of a node's parameter table: its declaration, descriptor and check in one place.
 
-    a value given with --ros-args that breaks a descriptor raises rclpy's ParameterException, which
-    create_or_report prints as one line.
+    `limits` (low, high) are inclusive and also refuses NaN (rclpy's descriptor check); `choices`
+    are checked at start and listed in the descriptor; only `live` parameters may change while
+    the node runs. Integer defaults give integer parameters.
     """
-    for name, default, descriptor in declarations:
-        node.declare_parameter(name, default, descriptor)
+
+    name: str
+    default: object
+    description: str
+    limits: tuple | None = None
+    choices: tuple = ()
+    live: bool = False
+
+
+def declare_table(node, table) -> dict:
+    """
+    Declare every row of `table`; return {name: value}, the choices checked.
+
+    A value given with --ros-args that breaks its limits raises rclpy's ParameterException, a bad
+    choice ValueError: create_or_report prints either as one line naming the parameter.
+    """
+    values = {}
+    for row in table:
+        low, high = row.limits or (None, None)
+        descriptor = describe(row.description, low=low, high=high,
+                              integer=type(row.default) is int, read_only=not row.live,
+                              choices=row.choices)
+        values[row.name] = node.declare_parameter(row.name, row.default, descriptor).value
+    check_choices(table, values)
+    return values
+
+
+def check_choices(table, values: dict) -> None:
+    """Raise ValueError for the first value in `values` that is not one of its row's choices."""
+    for row in table:
+        if row.choices and row.name in values:
+            choice(row.name, values[row.name], row.choices)
+
+
+class LoopOptions(NamedTuple):
+    executor: str
+    report_file: str
+
+
+REALTIME_PRIORITY = Param("realtime_priority", 0,
+                          "SCHED_FIFO priority of the process (0: normal scheduling)", (0, 99))
+REPORT_FILE = Param("report_file", "", "write the end-of-run figures here as JSON ('' : none)")
+LOOP_PARAMETERS = (
+    Param("executor", "events", "events (C++ EventsExecutor) or single_threaded (rclpy's "
+          "default)", choices=EXECUTORS),
+    Param("cpu", -1, "pin the process to this CPU (-1: no pinning)", (-1, 1023)),
+    REALTIME_PRIORITY,
+    REPORT_FILE,
+)
+
+
+def declare_loop_parameters(node) -> LoopOptions:
+    """
+    Return the read-only parameters both loop nodes share: executor, CPU, priority, report.
+
+    Applies the scheduling ones at once.
+    """
+    values = declare_table(node, LOOP_PARAMETERS)
+    check_report_file(values["report_file"])
+    apply_scheduling_or_warn(node, values["cpu"], values["realtime_priority"])
+    return LoopOptions(values["executor"], values["report_file"])
+
+
+def apply_scheduling_or_warn(node, cpu: int, priority: int) -> None:
+    """apply_scheduling; where the user may not raise the priority, say so and run normally."""
+    try:
+        apply_scheduling(cpu, priority)
+    except PermissionError:
+        node.get_logger().warn(f"realtime_priority {priority}: not permitted for this user "
+                               "(needs root or CAP_SYS_NICE / rtprio limits); normal scheduling")
 
 
 check_choice, check_positive = choice, positive   # controller_node's names for now

@@ -34,9 +34,9 @@ from sensor_msgs.msg import JointState
 from svm_friction_ros.friction import friction_from_parameters
 from svm_friction_ros.loop_core import (CLOCK_MODES, DeadlineClock, held_command,
                                         LoopStatistics, PacedClock, ReceivedCommand)
-from svm_friction_ros.nodes.common import (check_choice, declare_loop_parameters, describe,
+from svm_friction_ros.nodes.common import (declare_loop_parameters, declare_table,
                                            diagnostic_status, joint_state, loop_publisher,
-                                           loop_subscription, publish_if_read,
+                                           loop_subscription, Param, publish_if_read,
                                            reduce_timer_slack, run_node, stamp_ns,
                                            steady_timer, time_msg, write_report)
 from svm_friction_ros.plant import (DEFAULT_VELOCITY_LIMIT, HardwareOptions, PlantTripped,
@@ -51,6 +51,50 @@ DEFAULT_MASS = {"lugre": 0.0022, "lugre_nominal": 0.0022, "stribeck": 0.0026}
 PUBLISH_TIME_RING = 256
 # what a recorder must have subscribed to before sample 0, so a bag holds the run from its start
 GATE_SETTLE_S = 0.5
+
+PLANT_SYSTEM = (Param("system", "lugre", "friction law: LuGre (Table 1 columns or nominal) or "
+                      "set-valued Stribeck (Table 2)", choices=SYSTEMS),)
+PLANT_PARAMETERS = (
+    Param("hardware.torque_limit", math.inf, "amplifier saturation [N·m] (inf: none)",
+          (0.0, math.inf)),
+    Param("hardware.velocity_limit", DEFAULT_VELOCITY_LIMIT,
+          "the drive trips (the node stops, exit status 1) above this |ẋ| [rad/s] (inf: never)",
+          (0.0, math.inf)),
+    Param("hardware.encoder_resolution", 0.0, "rad per encoder count (0: ideal sensor)",
+          (0.0, 1.0)),
+    Param("hardware.velocity_from_encoder", False, "velocity by differencing encoder counts"),
+    Param("hardware.position_noise", 0.0, "std of additive position noise [rad]", (0.0, 1e3)),
+    Param("hardware.velocity_noise", 0.0, "std of additive velocity noise [rad/s]", (0.0, 1e3)),
+    Param("hardware.seed", 0, "seed of the sensor noise", (0, 2**31 - 1)),
+    Param("clock_mode", "paced", "paced (waits for each command, paced by real_time_factor) or "
+          "realtime (wall-clock deadlines, stale commands held)", choices=CLOCK_MODES),
+    Param("real_time_factor", 1.0, "paced: sample time per wall time, at most (0: as fast as the "
+          "controller answers)", (0.0, 1000.0), live=True),
+    Param("sample_period", 0.001, "T [s]", (1e-4, 0.1)),
+    Param("watchdog_timeout", 0.02, "realtime: zero torque after this long without a command [s]",
+          (0.002, 10.0), live=True),
+    Param("command_timeout", 1.0, "paced: zero torque for a sample whose command has not come "
+          "after this long [s]", (0.001, 60.0), live=True),
+    Param("duration", 0.0, "stop after this much sample time [s] (0: run until stopped)",
+          (0.0, 1e6)),
+    Param("realtime_loop", "deadline", "realtime sample clock: absolute deadlines served by the "
+          "node's one thread, or a rclpy timer (the naive baseline)", choices=REALTIME_LOOPS),
+    Param("realtime_overrun", "skip", "deadline clock after a missed period: skip (resume after "
+          "the late sample) or catch_up (run the missed samples at once)",
+          choices=OVERRUN_POLICIES),
+    Param("start_gate_node", "", "start sample 0 only once the node of this name (the recorder, "
+          "or its <name>_… helper node) subscribes to every loop topic ('': at once)"),
+)
+
+
+def system_parameters(system: str) -> tuple:
+    """Return the rows whose defaults depend on the system: its inertia and friction law."""
+    friction = tuple(
+        Param(f"friction.{name}", default, f"{name} of the {system} friction law (_pos: column "
+              "ẋ > 0, _neg: ẋ < 0)", (0.0, 1e9))
+        for name, default in friction_from_parameters(system).as_parameters().items())
+    return (Param("mass", DEFAULT_MASS[system], "inertia m of (1) [kg·m²]", (1e-6, 1e3)),
+            ) + friction
 
 
 class PlantNode(Node):
@@ -177,77 +221,8 @@ class PlantNode(Node):
         return self.get_parameter(name).value
 
     def _declare_parameters(self) -> None:
-        system = self.declare_parameter(
-            "system", "lugre", describe("friction law: LuGre (Table 1 columns or nominal) or "
-                                        "set-valued Stribeck (Table 2)",
-                                        read_only=True, choices=SYSTEMS)).value
-        check_choice("system", system, SYSTEMS)
-        self.declare_parameter("mass", DEFAULT_MASS[system],
-                               describe("inertia m of (1) [kg·m²]", low=1e-6, high=1e3,
-                                        read_only=True))
-        for name, default in friction_from_parameters(system).as_parameters().items():
-            self.declare_parameter(f"friction.{name}", default,
-                                   describe(f"{name} of the {system} friction law (_pos: column ẋ "
-                                            "> 0, _neg: ẋ < 0)", low=0.0, high=1e9,
-                                            read_only=True))
-        # name, default, description, (low, high) or None
-        read_only = [
-            ("hardware.torque_limit", math.inf, "amplifier saturation [N·m] (inf: none)",
-             (0.0, math.inf)),
-            ("hardware.velocity_limit", DEFAULT_VELOCITY_LIMIT,
-             "the drive trips (the node stops, exit status 1) above this |ẋ| [rad/s] "
-             "(inf: never)", (0.0, math.inf)),
-            ("hardware.encoder_resolution", 0.0, "rad per encoder count (0: ideal sensor)",
-             (0.0, 1.0)),
-            ("hardware.velocity_from_encoder", False, "velocity by differencing encoder counts",
-             None),
-            ("hardware.position_noise", 0.0, "std of additive position noise [rad]", (0.0, 1e3)),
-            ("hardware.velocity_noise", 0.0, "std of additive velocity noise [rad/s]",
-             (0.0, 1e3)),
-            ("hardware.seed", 0, "seed of the sensor noise", (0, 2**31 - 1)),
-        ]
-        for name, default, text, limits in read_only:
-            low, high = limits or (None, None)
-            self.declare_parameter(name, default, describe(
-                text, low=low, high=high, integer=type(default) is int, read_only=True))
-        self.declare_parameter("clock_mode", "paced",
-                               describe("paced (waits for each command, paced by "
-                                        "real_time_factor) or realtime (wall-clock deadlines, "
-                                        "stale commands held)",
-                                        read_only=True, choices=CLOCK_MODES))
-        self.declare_parameter("real_time_factor", 1.0,
-                               describe("paced: sample time per wall time, at most (0: as fast as "
-                                        "the controller answers)", low=0.0, high=1000.0))
-        self.declare_parameter("sample_period", 0.001,
-                               describe("T [s]", low=1e-4, high=0.1, read_only=True))
-        self.declare_parameter("watchdog_timeout", 0.02,
-                               describe("realtime: zero torque after this long without a command "
-                                        "[s]",
-                                        low=0.002, high=10.0))
-        self.declare_parameter("command_timeout", 1.0,
-                               describe("paced: zero torque for a sample whose command has not "
-                                        "come after this long [s]", low=0.001, high=60.0))
-        self.declare_parameter("duration", 0.0,
-                               describe("stop after this much sample time [s] (0: run until "
-                                        "stopped)",
-                                        low=0.0, high=1e6, read_only=True))
-        self.declare_parameter("realtime_loop", "deadline",
-                               describe("realtime sample clock: absolute deadlines served by the "
-                                        "node's one thread, or a rclpy timer (the naive baseline)",
-                                        read_only=True, choices=REALTIME_LOOPS))
-        self.declare_parameter("realtime_overrun", "skip",
-                               describe("deadline clock after a missed period: skip (resume "
-                                        "after the late sample) or catch_up (run the missed "
-                                        "samples at once)",
-                                        read_only=True, choices=OVERRUN_POLICIES))
-        self.declare_parameter("start_gate_node", "",
-                               describe("start sample 0 only once the node of this name (the "
-                                        "recorder, or its <name>_… helper node) subscribes to "
-                                        "every loop topic ('': at once)",
-                                        read_only=True))
-        for name, choices in (("clock_mode", CLOCK_MODES), ("realtime_loop", REALTIME_LOOPS),
-                              ("realtime_overrun", OVERRUN_POLICIES)):
-            check_choice(name, self._value(name), choices)
+        system = declare_table(self, PLANT_SYSTEM)["system"]
+        declare_table(self, system_parameters(system) + PLANT_PARAMETERS)
         self.options = declare_loop_parameters(self)
 
     def _build_plant(self) -> ServoPlant:

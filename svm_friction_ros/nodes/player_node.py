@@ -32,13 +32,36 @@ from svm_friction_ros.bag import BagError, BagReader, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import message_class, publisher_qos
 from svm_friction_ros.loop_core import MicrosecondHistogram, PlaybackClock
 from svm_friction_ros.nodes.common import (apply_scheduling_or_warn, check_report_file,
-                                           create_or_report, declare_all, describe,
-                                           flush_publishers, init_stoppable, time_msg,
-                                           write_report)
+                                           create_or_report, declare_table, flush_publishers,
+                                           init_stoppable, Param, REALTIME_PRIORITY, REPORT_FILE,
+                                           time_msg, write_report)
 
 CLOCK_TOPIC = "/clock"
 LATENESS_CEILING_US = 1_000_000   # lateness histogram in 1 µs bins up to 1 s (beyond: the max)
 PLAY_NEXT_TIMEOUT = 5.0   # s a play_next request waits for the playback thread (reading a chunk)
+
+
+PLAYER_PARAMETERS = (
+    Param("bag", "", "bag folder or .mcap file to play"),
+    Param("rate", 1.0, "playback speed factor (2 = twice as fast)", (0.001, 1000.0), live=True),
+    Param("start_offset", 0.0, "seconds of the bag to skip", (0.0, 1e9)),
+    Param("playback_duration", 0.0, "seconds of bag time to play from the start offset on (0 = "
+          "all)", (0.0, 1e9)),
+    Param("start_paused", False, "start paused (the resume, toggle_paused and play_next services "
+          "go on)"),
+    Param("loop", False, "start again at the end"),
+    Param("include_regex", ".*", "play topics fully matching this regex"),
+    Param("exclude_regex", "", "never play topics fully matching this regex"),
+    Param("clock_frequency", 0.0, "publish /clock from bag time at this many Hz of bag time (0 = "
+          "no clock)", (0.0, 10000.0)),
+    Param("queue_depth", 1000, "publisher history depth", (1, 1_000_000)),
+    Param("start_delay", 0.0, "seconds to wait before playing (after the subscribers, if waiting "
+          "for them: lets new connections settle)", (0.0, 3600.0)),
+    Param("wait_for_subscribers", 0, "before playing, wait until every played topic has this "
+          "many subscribers", (0, 1000)),
+    REALTIME_PRIORITY,
+    REPORT_FILE,
+)
 
 
 class PlayerConfigError(ValueError):
@@ -51,11 +74,7 @@ class PlayerNode(Node):
     def __init__(self, stop: threading.Event):
         super().__init__("player_node")
         self._stop = stop
-        self._declare_parameters()
-        p = {name: self.get_parameter(name).value for name in (
-            "bag", "rate", "start_offset", "playback_duration", "start_paused", "loop",
-            "include_regex", "exclude_regex", "clock_frequency", "queue_depth", "start_delay",
-            "wait_for_subscribers", "realtime_priority", "report_file")}
+        p = declare_table(self, PLAYER_PARAMETERS)
         if not p["bag"]:
             raise PlayerConfigError("parameter 'bag' (bag folder or .mcap file) is required")
         check_report_file(p["report_file"])
@@ -95,42 +114,6 @@ class PlayerNode(Node):
             self.create_service(Trigger, f"~/{name}", handler)
         self.get_logger().info(f"playing {self._bag.path}: {', '.join(self._topic_publishers)} at "
                                f"rate {p['rate']}{' (paused)' if p['start_paused'] else ''}")
-
-    def _declare_parameters(self) -> None:
-        declarations = [
-            ("bag", "", describe("bag folder or .mcap file to play", read_only=True)),
-            ("rate", 1.0, describe("playback speed factor (2 = twice as fast)", low=0.001,
-                                   high=1000.0)),
-            ("start_offset", 0.0, describe("seconds of the bag to skip", low=0.0, high=1e9,
-                                           read_only=True)),
-            ("playback_duration", 0.0, describe("seconds of bag time to play from the start "
-                                                "offset on (0 = all)", low=0.0, high=1e9,
-                                                read_only=True)),
-            ("start_paused", False, describe("start paused (the resume, toggle_paused and "
-                                             "play_next services go on)", read_only=True)),
-            ("loop", False, describe("start again at the end", read_only=True)),
-            ("include_regex", ".*", describe("play topics fully matching this regex",
-                                             read_only=True)),
-            ("exclude_regex", "", describe("never play topics fully matching this regex",
-                                           read_only=True)),
-            ("clock_frequency", 0.0, describe("publish /clock from bag time at this many Hz of "
-                                              "bag time (0 = no clock)", low=0.0, high=10000.0,
-                                              read_only=True)),
-            ("queue_depth", 1000, describe("publisher history depth", low=1, high=1_000_000,
-                                           integer=True, read_only=True)),
-            ("start_delay", 0.0, describe("seconds to wait before playing (after the subscribers, "
-                                          "if waiting for them: lets new connections settle)",
-                                          low=0.0, high=3600.0, read_only=True)),
-            ("wait_for_subscribers", 0, describe(
-                "before playing, wait until every played topic has this many subscribers",
-                low=0, high=1000, integer=True, read_only=True)),
-            ("realtime_priority", 0, describe("SCHED_FIFO priority of the process (0: normal "
-                                              "scheduling)", low=0, high=99, integer=True,
-                                              read_only=True)),
-            ("report_file", "", describe("write the end-of-run figures here as JSON ('' : none)",
-                                         read_only=True)),
-        ]
-        declare_all(self, declarations)
 
     def _on_parameters_set(self, parameters) -> None:
         """After the descriptor accepted it (a rejected rate never reaches the clock)."""

@@ -32,8 +32,39 @@ from svm_friction_ros.bag import BagWriteError, BagWriter, DEFAULT_CHUNK_SIZE, T
 from svm_friction_ros.bag.rclpy_bridge import (load_qos_overrides, message_class, qos_to_record,
                                                subscription_qos, with_overrides)
 from svm_friction_ros.bag.writer import COMPRESSIONS
-from svm_friction_ros.nodes.common import (apply_scheduling_or_warn, create_or_report, declare_all,
-                                           describe, init_stoppable, steady_timer)
+from svm_friction_ros.nodes.common import (apply_scheduling_or_warn, create_or_report,
+                                           declare_table, init_stoppable, Param,
+                                           REALTIME_PRIORITY, steady_timer)
+
+
+RECORDER_PARAMETERS = (
+    Param("output", "", "bag folder to create (default rosbag2_<date>-<time>)"),
+    Param("overwrite", False, "replace an existing bag folder of that name"),
+    Param("include_regex", ".*", "record topics fully matching this regex (checked at discovery)",
+          live=True),
+    Param("exclude_regex", "", "never record topics fully matching this regex ('' = none)",
+          live=True),
+    Param("include_hidden_topics", False, "also record hidden topics (a name part starting with "
+          "'_')", live=True),
+    Param("all_namespaces", False, "record the topics of every namespace, not only those under "
+          "the node's own (in / that is all)"),
+    Param("qos_profile_overrides_path", "", "YAML file of QoS profiles by topic (history, depth, "
+          "reliability, durability), used instead of what the publishers offer, as rosbag2's "
+          "--qos-profile-overrides-path ('': none)"),
+    REALTIME_PRIORITY._replace(description=(
+        "SCHED_FIFO priority (0: normal scheduling); beside a loop at a realtime priority, one "
+        "below it, or the loop starves the recorder and its publishers' histories overflow "
+        "(bench/bench_paced.py)")),
+    Param("chunk_size", DEFAULT_CHUNK_SIZE, "uncompressed bytes per MCAP chunk: what a SIGKILL "
+          "can lose at most", (1024, 64 * 1024 * 1024)),
+    Param("compression", "zstd", "chunk compression", choices=tuple(sorted(COMPRESSIONS))),
+    Param("queue_depth", 5000, "per-topic subscription queue (messages)", (1, 1_000_000)),
+    Param("discovery_period", 0.2, "seconds between graph scans for new topics", (0.01, 60.0)),
+    Param("poll_period", 0.01, "seconds between takes from the queues; keep queue_depth above "
+          "rate x poll_period", (0.001, 1.0)),
+    Param("report_period", 1.0, "seconds between message-count reports on /diagnostics (0 = "
+          "none)", (0.0, 3600.0)),
+)
 
 
 class RecorderConfigError(ValueError):
@@ -55,11 +86,7 @@ class RecorderNode(Node):
 
     def __init__(self):
         super().__init__("recorder_node")
-        self._declare_parameters()
-        p = {name: self.get_parameter(name).value for name in (
-            "output", "overwrite", "include_regex", "exclude_regex", "include_hidden_topics",
-            "all_namespaces", "qos_profile_overrides_path", "realtime_priority", "chunk_size",
-            "compression", "queue_depth", "discovery_period", "poll_period", "report_period")}
+        p = declare_table(self, RECORDER_PARAMETERS)
         self._queue_depth = p["queue_depth"]
         apply_scheduling_or_warn(self, -1, p["realtime_priority"])
         self._namespace = "/" if p["all_namespaces"] else self.get_namespace()
@@ -91,49 +118,6 @@ class RecorderNode(Node):
             f"topics under {self._namespace} matching {p['include_regex']!r}"
             + (f" except {p['exclude_regex']!r}" if p["exclude_regex"] else ""))
         self.discover_topics()
-
-    def _declare_parameters(self) -> None:
-        declarations = [
-            ("output", "", describe("bag folder to create (default rosbag2_<date>-<time>)",
-                                    read_only=True)),
-            ("overwrite", False, describe("replace an existing bag folder of that name",
-                                          read_only=True)),
-            ("include_regex", ".*", describe("record topics fully matching this regex (checked at "
-                                             "discovery)")),
-            ("exclude_regex", "",
-             describe("never record topics fully matching this regex ('' = none)")),
-            ("include_hidden_topics", False, describe("also record hidden topics (a name part "
-                                                      "starting with '_')")),
-            ("all_namespaces", False, describe("record the topics of every namespace, not only "
-                                               "those under the node's own (in / that is all)",
-                                               read_only=True)),
-            ("qos_profile_overrides_path", "", describe(
-                "YAML file of QoS profiles by topic (history, depth, reliability, durability), "
-                "used instead of what the publishers offer, as rosbag2's "
-                "--qos-profile-overrides-path ('': none)", read_only=True)),
-            ("realtime_priority", 0, describe(
-                "SCHED_FIFO priority (0: normal scheduling); beside a loop at a realtime "
-                "priority, one below it, or the loop starves the recorder and its publishers' "
-                "histories overflow (bench/bench_paced.py)", low=0, high=99, integer=True,
-                read_only=True)),
-            ("chunk_size", DEFAULT_CHUNK_SIZE, describe(
-                "uncompressed bytes per MCAP chunk: what a SIGKILL can lose at most",
-                low=1024, high=64 * 1024 * 1024, integer=True, read_only=True)),
-            ("compression", "zstd",
-             describe(f"chunk compression: {', '.join(sorted(COMPRESSIONS))}",
-                      read_only=True)),
-            ("queue_depth", 5000, describe("per-topic subscription queue (messages)", low=1,
-                                           high=1_000_000, integer=True, read_only=True)),
-            ("discovery_period", 0.2, describe("seconds between graph scans for new topics",
-                                               low=0.01, high=60.0, read_only=True)),
-            ("poll_period", 0.01, describe("seconds between takes from the queues; keep "
-                                           "queue_depth above rate x poll_period",
-                                           low=0.001, high=1.0, read_only=True)),
-            ("report_period", 1.0, describe("seconds between message-count reports on "
-                                            "/diagnostics (0 = none)",
-                                            low=0.0, high=3600.0, read_only=True)),
-        ]
-        declare_all(self, declarations)
 
     def _validate_parameters(self, parameters) -> SetParametersResult:
         """Accept new topic patterns only if they compile; they apply to topics found later."""
