@@ -1,6 +1,6 @@
 # System 1 of the paper (Section 4, Figs. 1-6): m = 0.0022 kg·m², LuGre friction with the
 # direction-dependent columns of Table 1, T = 1 ms, x_d = sin t, kp = 5, kd = 1.
-# PD alone (Figs. 1-2) as given; PD + SVM (Figs. 3-6): compensation svm and a model_path
+# PD alone (Figs. 1-2) as given; PD + SVM (Figs. 3-6): compensator svm and a model_path
 # (the main command's --model does that).
 /**/plant_node:
   ros__parameters:
@@ -27,7 +27,9 @@
   ros__parameters:
     kp: 5.0
     kd: 1.0
-    compensation: none
+    compensator: pd             # pd, pid, coulomb_viscous, stribeck, lugre_observer, svm
+    ki: 6.25                    # compensator pid: kp²/(4·kd), no overshoot from the integral
+    integral_limit: 1.0         # compensator pid: anti-windup clamp on |ki·∫e dt| [N·m]
     compensation_input: measured
     model_path: ""
     reference:

@@ -24,7 +24,9 @@
   ros__parameters:
     kp: 5.0
     kd: 1.0
-    compensation: none
+    compensator: pd             # pd, pid, coulomb_viscous, stribeck, lugre_observer, svm
+    ki: 6.25                    # compensator pid: kp²/(4·kd), no overshoot from the integral
+    integral_limit: 1.0         # compensator pid: anti-windup clamp on |ki·∫e dt| [N·m]
     compensation_input: measured
     model_path: ""
     reference:

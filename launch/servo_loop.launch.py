@@ -3,6 +3,7 @@ The emulated servo loop: plant_node and controller_node, and recorder_node with 
 
     ros2 launch svm_friction_ros servo_loop.launch.py system:=2
     ros2 launch svm_friction_ros servo_loop.launch.py system:=1 model:=out/model.json
+    ros2 launch svm_friction_ros servo_loop.launch.py compensator:=stribeck model:=m.stribeck.json
     ros2 launch svm_friction_ros servo_loop.launch.py system:=2 record:=true bag:=out/run1
 
 Each node gets its section of the system's parameter file from this package's share
@@ -26,15 +27,19 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 import yaml
 
-from svm_friction_ros.launch import CONFIG_FILES, FASTDDS_PROFILE_VARIABLE, node_section
+from svm_friction_ros.launch import (compensator_parameters, CONFIG_FILES,
+                                     FASTDDS_PROFILE_VARIABLE, node_section)
 
 PACKAGE = "svm_friction_ros"
 REALTIME_PRIORITY = 50
 ARGUMENTS = (
     ("system", "1", ["1", "2"],
      "1: LuGre friction, paper Table 1; 2: set-valued Stribeck, Table 2"),
-    ("model", "", None, "SVR model file (trainer_node output): the controller compensates "
-                        "friction with it (compensation:=svm); '' = PD alone"),
+    ("compensator", "", None, "the controller's compensator: pd, pid, coulomb_viscous, "
+                              "stribeck, lugre_observer, svm ('' = svm with a model, else the "
+                              "parameter file's pd)"),
+    ("model", "", None, "model file (trainer_node output) of the compensator; alone: an SVR "
+                        "(compensator:=svm); '' = none"),
     ("record", "false", ["true", "false"], "also run recorder_node, writing an MCAP bag"),
     ("bag", "", None, "record:=true: bag folder to create ('' = rosbag2_<date>-<time> here)"),
     ("clock_mode", "paced", ["paced", "realtime"],
@@ -68,8 +73,7 @@ def loop_nodes(context):
         plant["start_gate_node"] = "recorder_node"  # sample 0 only once the recorder subscribes
     controller = node_section(config, "controller_node")
     controller["realtime_priority"] = priority
-    if arg["model"]:
-        controller.update(compensation="svm", model_path=os.path.abspath(arg["model"]))
+    controller.update(compensator_parameters(arg["compensator"], arg["model"]))
 
     namespace = arg["namespace"]
     nodes = [Node(package=PACKAGE, executable="plant_node", name="plant_node", namespace=namespace,

@@ -135,7 +135,12 @@ def parse_arguments(argv=None) -> argparse.Namespace:
                              "wall-clock deadlines, for latency studies on a quiet machine")
     parser.add_argument("--real-time-factor", type=float, default=1.0,
                         help="paced: sample time per wall time, at most (0: as fast as possible)")
-    parser.add_argument("--model", type=Path, help="SVR model file: compensate friction with it")
+    parser.add_argument("--model", type=Path,
+                        help="model file (trainer_node output) of the compensator; alone: an SVR "
+                             "(--compensator svm)")
+    parser.add_argument("--compensator",
+                        help="the controller's compensator: pd, pid, coulomb_viscous, stribeck, "
+                             "lugre_observer, svm (default: svm with --model, else pd)")
     parser.add_argument("--compensation-input", choices=("measured", "desired"))
     parser.add_argument("--record", action="store_true", help="also run the recorder node")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="logs, reports, bag")
@@ -186,8 +191,7 @@ def node_parameters(args, node: str, report: Path) -> list[str]:
         if args.record:
             values["start_gate_node"] = "recorder_node"  # the bag then holds the run from sample 0
     else:
-        if args.model is not None:
-            values.update({"compensation": "svm", "model_path": str(args.model.resolve())})
+        values.update(compensator_parameters(args.compensator, args.model))
         if args.compensation_input:
             values["compensation_input"] = args.compensation_input
     for item in args.param:
@@ -196,6 +200,20 @@ def node_parameters(args, node: str, report: Path) -> list[str]:
             name, value = assignment.split(":=", 1)
             values[name] = value
     return [arg for name, value in values.items() for arg in ("-p", f"{name}:={value}")]
+
+
+def compensator_parameters(compensator: str | None, model) -> dict:
+    """
+    Return the controller's compensator and model_path parameters for a launcher's options.
+
+    A model file alone is an SVR's (compensator svm), as before there were other kinds; no
+    option leaves both to the parameter file. The node checks the names and the file's kind.
+    """
+    values = {"model_path": os.path.abspath(model)} if model else {}
+    compensator = compensator or ("svm" if model else None)
+    if compensator:
+        values["compensator"] = compensator
+    return values
 
 
 def run(args) -> dict:

@@ -160,7 +160,7 @@ def test_bad_model_files_are_refused_and_the_running_model_stays_in_use(
     ros_graph.start("plant_node", SYSTEM1)
     ros_probe.spin_until(lambda: len(commands) > 100, STARTUP, "loop running")
     client = ParameterClient(ros_probe, "controller_node")
-    results = client.set({"model_path": str(good_model), "compensation": "svm"})
+    results = client.set({"model_path": str(good_model), "compensator": "svm"})
     assert all(r.successful for r in results), [r.reason for r in results]
     model = SplineSVR.load(good_model)
 
@@ -176,8 +176,8 @@ def test_bad_model_files_are_refused_and_the_running_model_stays_in_use(
         results = client.set({"model_path": str(path)})
         assert not results[0].successful, f"{kind} model accepted"
         assert str(path) in results[0].reason, (kind, results[0].reason)
-        assert client.get(["model_path", "compensation"]) == {"model_path": str(good_model),
-                                                              "compensation": "svm"}
+        assert client.get(["model_path", "compensator"]) == {"model_path": str(good_model),
+                                                             "compensator": "svm"}
         changed_at = stamp_ns(estimates[-1])
         ros_probe.spin_until(lambda: estimates_follow_the_model(changed_at), 10.0,
                              f"the good model still in use after the {kind} file")
@@ -231,7 +231,7 @@ def test_loop_nodes_refuse_an_unwritable_report_file_at_start(ros_graph, tmp_pat
 @pytest.mark.parametrize("node, params, says", [
     ("controller_node", {"kp": -1.0}, "kp out of range Min: 0.0"),
     ("controller_node", {"kp": 0.0}, "kp must be > 0, got 0"),
-    ("controller_node", {"compensation": "svm"}, "compensation svm needs a model_path"),
+    ("controller_node", {"compensator": "svm"}, "compensator svm needs a model_path"),
     ("plant_node", {"watchdog_timeout": 0.0}, "watchdog_timeout"),
     ("plant_node", {"hardware.position_noise": -1.0}, "hardware.position_noise out of range"),
     ("plant_node", {"friction.sigma0": -260.0}, "friction.sigma0 out of range"),

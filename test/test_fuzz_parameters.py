@@ -60,7 +60,8 @@ def unknown_choice(choices):
 POSITIVE_CONTROLLER = ["kp", "kd", "reference.frequency", "stale_state_timeout", "max_stamp_jump",
                        "sample_period", "reference.dwell", "reference.transition"]
 FINITE_CONTROLLER = ["reference.amplitude", "reference.offset", "nominal_mass"]
-CHOICE_CONTROLLER = {"compensation": ("none", "svm"),
+CHOICE_CONTROLLER = {"compensator": ("pd", "pid", "coulomb_viscous", "stribeck",
+                                     "lugre_observer", "svm"),
                      "compensation_input": ("measured", "desired"),
                      "reference.type": ("sine", "staircase")}
 READ_ONLY_CONTROLLER = {"executor": TEXT,

@@ -142,11 +142,11 @@ def test_kp_change_at_runtime_changes_the_torque_as_the_law_says(any_loop, ros_p
     ({"kp": -1.0}, ["kp", "out of range"]),                                  # its descriptor
     ({"kd": math.nan}, ["kd"]),
     ({"kp": 0.0}, ["kp"]),
-    ({"compensation": "magic"}, ["compensation", "svm"]),
+    ({"compensator": "magic"}, ["compensator", "svm"]),
     ({"reference.type": "square"}, ["reference.type"]),
     ({"reference.frequency": -2.0}, ["frequency"]),
     ({"torque_limit": -1.0}, ["torque_limit"]),
-    ({"compensation": "svm"}, ["model_path"]),
+    ({"compensator": "svm"}, ["model_path"]),
     ({"model_path": "/nonexistent/model.json"}, ["/nonexistent/model.json"]),
     ({"kp": "five"}, ["type"]),
     ({"kp": 1e6}, ["unstable", "nominal_mass", "kp < 2kd/T = 2000"]),        # the sampled loop
@@ -398,7 +398,7 @@ def test_a_new_model_is_swapped_in_and_a_bad_one_refused(ros_graph, ros_probe, t
     estimates = ros_probe.collect(JointState, "/controller/friction_estimate")
     ros_graph.start("controller_node", SYSTEM1)
     results = ros_probe.set_parameters("controller_node",
-                                       {"model_path": str(good), "compensation": "svm"},
+                                       {"model_path": str(good), "compensator": "svm"},
                                        timeout=STARTUP)
     assert all(r.successful for r in results), [r.reason for r in results]
     results = ros_probe.set_parameters("controller_node", {"model_path": str(bad)})

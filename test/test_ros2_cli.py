@@ -68,7 +68,7 @@ def offline_run(params_file, duration: float):
     config = yaml.safe_load(params_file.read_text())
     plant, controller = (node_section(config, node) for node in ("plant_node", "controller_node"))
     reference = controller["reference"]
-    assert reference["type"] == "sine" and controller["compensation"] == "none"
+    assert reference["type"] == "sine" and controller["compensator"] == "pd"
     return simulate(
         ServoPlant(plant["mass"], friction_from_parameters(plant["system"], plant["friction"]),
                    sample_period=plant["sample_period"]),
@@ -288,7 +288,7 @@ def test_ros2_launch_arguments_reach_the_nodes_in_a_namespace(colcon_install, ro
     expected = {"plant_node": {**flattened(node_section(config, "plant_node")),
                                "real_time_factor": 0.5},
                 "controller_node": {**flattened(node_section(config, "controller_node")),
-                                    "compensation": "svm", "model_path": str(model_path)}}
+                                    "compensator": "svm", "model_path": str(model_path)}}
     for node, dump in zip(names, dumps):
         dumped = flattened(dump)
         assert {name: dumped.get(name) for name in expected[node]} == expected[node], node

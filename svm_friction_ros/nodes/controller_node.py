@@ -1,5 +1,5 @@
 """
-The PD + SVM controller (16) as a ROS 2 node: one command per state, stamped like the state.
+The PD + SVM controller (16), or another compensator, as a ROS 2 node: one command per state.
 
 The reference x_d(t) starts at the first state the controller answers (t = a state's stamp minus
 that one's), as a ros2_control controller starts on activation: a paced plant's first state is
@@ -7,11 +7,16 @@ sample 0, so the loop is the offline simulation; a realtime plant stamps on the 
 plant that stalls keeps the reference's phase; one restarted with earlier stamps restarts it.
 
 All control parameters are live. A set of new values is validated as a whole by building a new
-PDSVMController (and loading the model file if it changed); only if that succeeds is the
-controller swapped — inside the executor, so between two samples, never during one.
+controller (``compensators.build_controller``, loading the model file if it changed); only if that
+succeeds is the controller swapped — inside the executor, so between two samples, never during
+one. ``compensator`` picks the law: PD alone, PID (live ki and integral_limit: gains an engineer
+tunes like kp and kd, not identified from a log), or PD + a model of ``model_path`` of that kind.
+A switch of compensator or model file starts the law afresh (PID integral and LuGre observer ẑ at
+0); any other change keeps the running law's state, so a gain step is bumpless.
 """
 from __future__ import annotations
 
+import copy
 import math
 import sys
 import time
@@ -22,18 +27,22 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from svm_friction_ros.compensators import (build_controller, compensator_kind, IntegralAction,
+                                           load_compensator, PIDController)
 from svm_friction_ros.control import COMPENSATION_INPUTS, PDSVMController
-from svm_friction_ros.nodes.common import (check_choice, check_positive, declare_loop_parameters,
-                                           describe, diagnostic_status, joint_state,
-                                           loop_publisher, loop_subscription, MicrosecondHistogram,
+from svm_friction_ros.loop_core import MicrosecondHistogram
+from svm_friction_ros.nodes.common import (declare_loop_parameters, describe, diagnostic_status,
+                                           joint_state, loop_publisher, loop_subscription,
                                            publish_if_read, run_node, stamp_ns, steady_timer,
                                            write_report)
 from svm_friction_ros.reference import SineReference, VelocityStaircase
 from svm_friction_ros.stability import sampled_loop_spectral_radius
-from svm_friction_ros.svr import SplineSVR
 from svm_friction_ros.topics import COMMAND, DIAGNOSTICS, ERROR, ESTIMATE, REFERENCE, STATE
+from svm_friction_ros.training import MODEL_KINDS
+from svm_friction_ros.validation import choice, positive
 
-COMPENSATIONS = ("none", "svm")
+# pd and pid need no model file; the others take model_path's, of kind MODEL_KINDS[name]
+COMPENSATORS = ("pd", "pid", "coulomb_viscous", "stribeck", "lugre_observer", "svm")
 REFERENCE_TYPES = ("sine", "staircase")
 BAD_STATE_KINDS = ("wrong_length", "non_finite", "out_of_order", "stamp_jump", "non_finite_torque")
 # name: (default, description[, (low, high)]) of every live parameter. The ranges (inclusive) are
@@ -42,12 +51,19 @@ BAD_STATE_KINDS = ("wrong_length", "non_finite", "out_of_order", "stamp_jump", "
 LIVE_PARAMETERS = {
     "kp": (5.0, "proportional gain kp of (16) [N·m/rad], > 0", (0.0, 1e6)),
     "kd": (1.0, "derivative gain kd of (16) [N·m·s/rad], > 0", (0.0, 1e6)),
-    "compensation": ("none", "friction compensation f̂: none (PD alone) or svm"),
+    "compensator": ("pd", "friction compensation: pd (PD alone), pid (ki, integral_limit), or "
+                          "PD + the model_path model: coulomb_viscous, stribeck, lugre_observer, "
+                          "svm"),
+    "ki": (IntegralAction.ki_for_pd(5.0, 1.0),
+           "compensator pid: integral gain [N·m/(rad·s)], > 0 (default kp²/(4·kd) of the paper's "
+           "gains: a double real pole, no overshoot from the integral)", (0.0, 1e6)),
+    "integral_limit": (1.0, "compensator pid: anti-windup clamp |ki·∫e dt| <= this [N·m], > 0 "
+                            "(default: above either system's largest friction)", (0.0, 1e6)),
     "compensation_input": ("measured",
                            "velocity fed to f̂: measured ẋ as in (16), or desired ẋ_d"),
     "model_path": ("",
-                   "SVR model file (SplineSVR.save), loaded when set, used when compensation is "
-                   "svm"),
+                   "model file (trainer_node output) of the compensator's kind (svm: an SVR), "
+                   "loaded when set, a bad file refused also while pd or pid runs"),
     "reference.type": ("sine",
                        "x_d(t): sine, or a velocity staircase for friction identification"),
     "reference.amplitude": (1.0, "sine amplitude [rad]", (-1e6, 1e6)),
@@ -67,7 +83,7 @@ LIVE_PARAMETERS = {
                             "[s], > 0: one corrupt far-future stamp must not make every later "
                             "state look out of order", (0.0, 1e6)),
 }
-CHOICES = {"compensation": COMPENSATIONS, "compensation_input": COMPENSATION_INPUTS,
+CHOICES = {"compensator": COMPENSATORS, "compensation_input": COMPENSATION_INPUTS,
            "reference.type": REFERENCE_TYPES}
 
 
@@ -75,6 +91,8 @@ class LiveSettings(NamedTuple):
     """What the live parameters become, built and swapped as one (between two samples)."""
 
     controller: PDSVMController
+    compensator: str
+    model_path: str         # the file the compensator's model came from; '' for pd and pid
     stale_timeout_ns: int
     max_jump_ns: int
 
@@ -128,24 +146,48 @@ class ControllerNode(Node):
     def _build_settings(self, values: dict) -> LiveSettings:
         """Return the settings for `values`, or ValueError saying which value is wrong and why."""
         for name, choices in CHOICES.items():
-            check_choice(name, values[name], choices)
+            choice(name, values[name], choices)
         # both references are built, so a bad value of the inactive one is refused too
         sine = SineReference(values["reference.amplitude"], values["reference.frequency"],
                              values["reference.offset"])
         staircase = VelocityStaircase(values["reference.levels"], values["reference.dwell"],
                                       values["reference.transition"], values["reference.offset"])
         reference = sine if values["reference.type"] == "sine" else staircase
-        model = self._load_model(values["model_path"]) if values["model_path"] else None
-        if values["compensation"] == "svm" and model is None:
-            raise ValueError("compensation svm needs a model_path")
-        estimator = model if values["compensation"] == "svm" else None
-        controller = PDSVMController(values["kp"], values["kd"], reference, estimator,
-                                     values["compensation_input"], values["torque_limit"])
-        stale_timeout = check_positive("stale_state_timeout", values["stale_state_timeout"])
-        max_jump = check_positive("max_stamp_jump", values["max_stamp_jump"])
+        # the PID's values, like the inactive reference's, are checked whatever runs
+        integral = IntegralAction(values["ki"], values["integral_limit"])
+        path = values["model_path"]
+        model = self._load_model(path) if path else None
+        name = values["compensator"]
+        if name in MODEL_KINDS:
+            law = self._model_for(name, model, path)
+        else:
+            law, path = (integral if name == "pid" else None), ""
+        controller = build_controller(law, values["kp"], values["kd"], reference,
+                                      compensation_input=values["compensation_input"],
+                                      torque_limit=values["torque_limit"])
+        stale_timeout = positive("stale_state_timeout", values["stale_state_timeout"])
+        max_jump = positive("max_stamp_jump", values["max_stamp_jump"])
         self._check_sampled_loop(values["kp"], values["kd"], values["nominal_mass"],
                                  values["sample_period"])
-        return LiveSettings(controller, round(stale_timeout * 1e9), round(max_jump * 1e9))
+        return LiveSettings(controller, name, path, round(stale_timeout * 1e9),
+                            round(max_jump * 1e9))
+
+    @staticmethod
+    def _model_for(name: str, model, path: str):
+        """
+        Return the compensator's own copy of the model, if the file is of its kind.
+
+        A copy, so that building a controller (which resets an observer) never touches the
+        running one's: a refused change leaves the running law as it was.
+        """
+        wanted = MODEL_KINDS[name]
+        if model is None:
+            raise ValueError(f"compensator {name} needs a model_path (a {wanted} model file)")
+        held = compensator_kind(model)
+        if held != wanted:
+            raise ValueError(f"model_path {path} holds a {held} model; compensator {name} needs "
+                             f"a {wanted} model")
+        return copy.copy(model)
 
     def _check_sampled_loop(self, kp: float, kd: float, mass: float, period: float) -> None:
         """
@@ -154,7 +196,7 @@ class ControllerNode(Node):
         (The continuous conditions (19)-(20) only bound them from below); warn when one late
         command — common in realtime on a loaded machine — would make it so.
         """
-        period = check_positive("sample_period", period)
+        period = positive("sample_period", period)
         if not (math.isfinite(mass) and mass >= 0.0):
             raise ValueError(f"nominal_mass must be a finite number >= 0; got {mass}")
         if mass == 0.0:
@@ -174,13 +216,13 @@ class ControllerNode(Node):
 
     def _load_model(self, path: str):
         """
-        Return the SVR of `path`, loaded once per path.
+        Return the model of `path` (any kind), loaded once per path.
 
-        Also while compensation is none, so a bad file is refused when it is offered;
+        Also while pd or pid runs, so a bad file is refused when it is offered;
         ModelFileError (a ValueError) names the file.
         """
         if path != self._model_path:
-            self._model = SplineSVR.load(path)
+            self._model = load_compensator(path)
             self._model_path = path
         return self._model
 
@@ -196,6 +238,10 @@ class ControllerNode(Node):
             reason = str(error)
             self.get_logger().warn(f"parameters rejected: {reason}")
             return SetParametersResult(successful=False, reason=reason)
+        running = self._settings
+        if (settings.compensator, settings.model_path) == (running.compensator,
+                                                           running.model_path):
+            continue_law(running.controller, settings.controller)
         self._settings = settings
         changed = ", ".join(f"{p.name}={p.value}" for p in parameters)
         self.get_logger().info(f"parameters set: {changed}")
@@ -286,7 +332,9 @@ class ControllerNode(Node):
                    "max_abs_position_error": self._max_abs_error,
                    "state": "stale" if self._stale
                    else ("waiting" if self._last_state_received_ns is None
-                         else "ok")}
+                         else "ok"),
+                   "compensator": self._settings.compensator,
+                   "model_path": self._settings.model_path}
         figures.update({f"bad_states_{kind}": count for kind, count in self.bad_states.items()})
         figures.update(self._compute_time.summary("compute"))
         return figures
@@ -294,9 +342,7 @@ class ControllerNode(Node):
     def _publish_diagnostics(self) -> None:
         figures = self.figures()
         controller = self._settings.controller
-        figures.update({"kp": controller.kp, "kd": controller.kd,
-                        "compensation": "svm" if controller.estimator is not None else "none",
-                        "model_path": self._model_path or ""})
+        figures.update({"kp": controller.kp, "kd": controller.kd})
         if self._stale:
             level, message = DiagnosticStatus.ERROR, "stale state: plant gone, commands stopped"
         elif self._last_state_received_ns is None:
@@ -314,6 +360,18 @@ class ControllerNode(Node):
         report = self.figures()
         report["node"] = self.get_fully_qualified_name()
         write_report(self.options.report_file, report)
+
+
+def continue_law(running: PDSVMController, rebuilt: PDSVMController) -> None:
+    """
+    Carry the running law's state into the controller rebuilt for a change that is no switch.
+
+    The estimator object carries on (same model file, with the observer's ẑ), and so does the
+    PID's integral with the time of its last sample (``PIDController`` has no public way yet).
+    """
+    rebuilt.estimator = running.estimator
+    if isinstance(rebuilt, PIDController):
+        rebuilt.integral, rebuilt._t_previous = running.integral, running._t_previous
 
 
 def main(args=None) -> int:
