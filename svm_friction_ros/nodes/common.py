@@ -130,9 +130,13 @@ def make_executor(kind: str):
 
 def run_node(node_class, args=None) -> int:
     """
-    Run: init → spin until SIGINT/SIGTERM (or `node.finished`) → node.stop() → clean shutdown.
+    Run a node: init → spin until SIGINT/SIGTERM or `finished` → `stop()` → clean shutdown.
 
-    The exit status (1: refused to start, the reason on stderr; or the node's `exit_status`).
+    The one lifecycle of every node. A node class has NAME and the end hook `stop()` (write the
+    report, close the bag); optionally `finished` (a Future, for nodes that end on their own),
+    `exit_status`, `executor_kind` (see make_executor; default single_threaded) and
+    `spin_once(executor)` (the plant's own turn, which runs the samples). Returns the exit
+    status: 1 when the node refused to start (the reason on stderr), else its `exit_status`.
 
     Spins with spin_once in a loop rather than spin(): rclpy 7.1's EventsExecutor.spin() does
     not return when the context is shut down (measured: SIGINT leaves it busy-looping), while
@@ -142,10 +146,10 @@ def run_node(node_class, args=None) -> int:
     node = create_or_report(node_class.NAME, node_class)
     if node is None:
         return 1
-    executor = make_executor(node.options.executor)
+    executor = make_executor(getattr(node, "executor_kind", "single_threaded"))
     executor.add_node(node)
-    finished = getattr(node, "finished", None)  # a Future for nodes that can end on their own
-    turn = getattr(node, "spin_once", None) or (lambda ex: ex.spin_once(timeout_sec=0.1))
+    finished = getattr(node, "finished", None)
+    turn = getattr(node, "spin_once", None) or (lambda ex: ex.spin_once(timeout_sec=0.05))
     try:
         while rclpy.ok() and not stop.is_set() and not (finished is not None and finished.done()):
             turn(executor)
@@ -329,11 +333,12 @@ def declare_loop_parameters(node) -> LoopOptions:
     """
     Return the read-only parameters both loop nodes share: executor, CPU, priority, report.
 
-    Applies the scheduling ones at once.
+    Applies them at once: the scheduling, and the executor run_node spins the node with.
     """
     values = declare_table(node, LOOP_PARAMETERS)
     check_report_file(values["report_file"])
     apply_scheduling_or_warn(node, values["cpu"], values["realtime_priority"])
+    node.executor_kind = values["executor"]
     return LoopOptions(values["executor"], values["report_file"])
 
 

@@ -21,9 +21,7 @@ import sys
 import threading
 import time
 
-import rclpy
 from rclpy.exceptions import InvalidTopicNameException
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
@@ -32,9 +30,8 @@ from svm_friction_ros.bag import BagError, BagReader, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import message_class, publisher_qos
 from svm_friction_ros.loop_core import MicrosecondHistogram, PlaybackClock
 from svm_friction_ros.nodes.common import (apply_scheduling_or_warn, check_report_file,
-                                           create_or_report, declare_table, flush_publishers,
-                                           init_stoppable, Param, REALTIME_PRIORITY, REPORT_FILE,
-                                           time_msg, write_report)
+                                           declare_table, Param, REALTIME_PRIORITY, REPORT_FILE,
+                                           run_node, time_msg, write_report)
 
 CLOCK_TOPIC = "/clock"
 LATENESS_CEILING_US = 1_000_000   # lateness histogram in 1 µs bins up to 1 s (beyond: the max)
@@ -71,9 +68,11 @@ class PlayerConfigError(ValueError):
 class PlayerNode(Node):
     """Publishes the selected topics of one bag; `play` runs in its own thread."""
 
-    def __init__(self, stop: threading.Event):
-        super().__init__("player_node")
-        self._stop = stop
+    NAME = "player_node"
+
+    def __init__(self):
+        super().__init__(self.NAME)
+        self._stop = threading.Event()
         p = declare_table(self, PLAYER_PARAMETERS)
         if not p["bag"]:
             raise PlayerConfigError("parameter 'bag' (bag folder or .mcap file) is required")
@@ -114,6 +113,11 @@ class PlayerNode(Node):
             self.create_service(Trigger, f"~/{name}", handler)
         self.get_logger().info(f"playing {self._bag.path}: {', '.join(self._topic_publishers)} at "
                                f"rate {p['rate']}{' (paused)' if p['start_paused'] else ''}")
+        self.finished = Future()         # set by the playback thread when it ends
+        self.exit_status = 0
+        self._started = time.monotonic()
+        self._playback = threading.Thread(target=self._play_until_stopped, name="playback")
+        self._playback.start()
 
     def _on_parameters_set(self, parameters) -> None:
         """After the descriptor accepted it (a rejected rate never reaches the clock)."""
@@ -208,14 +212,6 @@ class PlayerNode(Node):
         finally:
             self._timeline.close()
 
-    def stop_playback(self) -> None:
-        """
-        Wake the playback thread wherever it waits.
-
-        It sleeps on the clock, not the stop flag.
-        """
-        self._timeline.close()
-
     def _play_once(self, start: int, end: int | None) -> bool:
         """One pass from bag time `start` up to `end`; False if there was nothing to play."""
         next_tick = start
@@ -245,56 +241,41 @@ class PlayerNode(Node):
                                  f"{message.log_time / 1e9:.9f} s")
         return True
 
+    def _play_until_stopped(self) -> None:
+        """Play (the playback thread), then end the node; a bag that fails to read: exit 1."""
+        try:
+            self.play()
+        except BagError as error:
+            self.get_logger().error(str(error))
+            self.exit_status = 1
+        finally:
+            self.finished.set_result(None)
+
     def figures(self, seconds: float) -> dict:
         """Return what the run's end reports: messages published and how late they went out."""
         return {"published": self.published, "duration_s": seconds,
                 **self.lateness.summary("lateness")}
 
-    def close(self) -> None:
+    def stop(self) -> None:
+        """
+        Wake the playback thread wherever it waits, then report and close the bag.
+
+        It sleeps on the clock, not only on the stop flag.
+        """
+        self._stop.set()
+        self._timeline.close()
+        self._playback.join()
+        figures = self.figures(time.monotonic() - self._started)
+        self.get_logger().info(
+            f"published {figures['published']} messages in {figures['duration_s']:.3f} s; late by "
+            f"p50 {figures['lateness_p50_us']:.0f} µs, p99 {figures['lateness_p99_us']:.0f} µs, "
+            f"max {figures['lateness_max_us']:.0f} µs")
+        write_report(self.report_file, figures)
         self._bag.close()
 
 
 def main(args=None) -> int:
-    stop = init_stoppable(args)
-    node = create_or_report("player_node", lambda: PlayerNode(stop))
-    if node is None:
-        return 1
-    failure: list[BagError] = []
-
-    def play():
-        try:
-            node.play()
-        except BagError as error:
-            failure.append(error)
-        finally:
-            stop.set()
-
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    player = threading.Thread(target=play, name="playback")
-    started = time.monotonic()
-    player.start()
-    try:
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.05)
-    finally:
-        stop.set()
-        node.stop_playback()
-        player.join()
-        flush_publishers(node, executor)
-        if failure:
-            node.get_logger().error(str(failure[0]))
-        figures = node.figures(time.monotonic() - started)
-        node.get_logger().info(
-            f"published {figures['published']} messages in {figures['duration_s']:.3f} s; late by "
-            f"p50 {figures['lateness_p50_us']:.0f} µs, p99 {figures['lateness_p99_us']:.0f} µs, "
-            f"max {figures['lateness_max_us']:.0f} µs")
-        write_report(node.report_file, figures)
-        node.close()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 1 if failure else 0
+    return run_node(PlayerNode, args)
 
 
 if __name__ == "__main__":

@@ -25,16 +25,15 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.task import Future
 
 from svm_friction_ros.bag import BagWriteError, BagWriter, DEFAULT_CHUNK_SIZE, TopicFilter
 from svm_friction_ros.bag.rclpy_bridge import (load_qos_overrides, message_class, qos_to_record,
                                                subscription_qos, with_overrides)
 from svm_friction_ros.bag.writer import COMPRESSIONS
-from svm_friction_ros.nodes.common import (apply_scheduling_or_warn, create_or_report,
-                                           declare_table, init_stoppable, Param,
-                                           REALTIME_PRIORITY, steady_timer)
+from svm_friction_ros.nodes.common import (apply_scheduling_or_warn, declare_table, Param,
+                                           REALTIME_PRIORITY, run_node, steady_timer)
 
 
 RECORDER_PARAMETERS = (
@@ -84,8 +83,12 @@ def _default_bag_name() -> str:
 class RecorderNode(Node):
     """Discovers topics, takes their raw messages from DDS and writes them to one bag."""
 
+    NAME = "recorder_node"
+
     def __init__(self):
-        super().__init__("recorder_node")
+        super().__init__(self.NAME)
+        self.finished = Future()      # a bag that cannot be written ends the recording
+        self.exit_status = 0
         p = declare_table(self, RECORDER_PARAMETERS)
         self._queue_depth = p["queue_depth"]
         apply_scheduling_or_warn(self, -1, p["realtime_priority"])
@@ -169,7 +172,21 @@ class RecorderNode(Node):
             self.get_logger().info(f"recording {topic} [{type_name}]")
 
     def take_messages(self) -> None:
-        """Move every queued message into the bag: raw bytes and middleware timestamps only."""
+        """
+        Move every queued message into the bag: raw bytes and middleware timestamps only.
+
+        A write that fails (disk full, bag folder gone) ends the recording: said once, then
+        `stop` closes what can be closed.
+        """
+        try:
+            self._take_queued()
+        except OSError as error:
+            if not self.finished.done():
+                self.get_logger().error(f"cannot write the bag: {error}")
+                self.exit_status = 1
+                self.finished.set_result(str(error))
+
+    def _take_queued(self) -> None:
         write = self._writer.write
         for recording in self._recordings.values():
             handle = recording.subscription.handle
@@ -196,41 +213,29 @@ class RecorderNode(Node):
         array.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics.publish(array)
 
-    def finish(self) -> None:
-        """Take what is still queued, then close the bag (summary, indexes, metadata.yaml)."""
-        self.take_messages()
-        metadata = self._writer.close()
-        counts = ", ".join(f"{t.name}={t.message_count}" for t in metadata.topics)
-        self.get_logger().info(f"bag {self._writer.bag_dir} complete: {metadata.message_count} "
-                               f"messages ({counts})")
+    def stop(self) -> None:
+        """
+        Take what is still queued, then close the bag (summary, indexes, metadata.yaml).
+
+        A bag that cannot be completed is said so, with the command that recovers it.
+        """
+        try:
+            if not self.finished.done():
+                self._take_queued()
+            metadata = self._writer.close()
+        except OSError as error:
+            self.get_logger().error(f"bag not completed ({error}); `bag_repair` recovers its "
+                                    "complete chunks")
+            self.exit_status = 1
+        else:
+            counts = ", ".join(f"{t.name}={t.message_count}" for t in metadata.topics)
+            self.get_logger().info(f"bag {self._writer.bag_dir} complete: "
+                                   f"{metadata.message_count} messages ({counts})")
         self._intake.destroy_node()
 
 
 def main(args=None) -> int:
-    stop = init_stoppable(args)
-    node = create_or_report("recorder_node", RecorderNode)
-    if node is None:
-        return 1
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    status = 0
-    try:
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.05)
-    except OSError as error:  # disk full, bag folder gone: say so, then close what can be closed
-        node.get_logger().error(f"cannot write the bag: {error}")
-        status = 1
-    finally:
-        try:
-            node.finish()
-        except OSError as error:
-            node.get_logger().error(f"bag not completed ({error}); `bag_repair` recovers its "
-                                    "complete chunks")
-            status = 1
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return status
+    return run_node(RecorderNode, args)
 
 
 if __name__ == "__main__":
