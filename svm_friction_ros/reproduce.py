@@ -18,6 +18,7 @@ from pathlib import Path
 import sys
 import time
 
+from . import paper
 from .control import PDSVMController
 from .friction import LuGreFriction, StribeckFriction
 from .identification import pairs_from_friction, reduce_pairs
@@ -30,12 +31,12 @@ from .simulation import simulate, Trajectory
 from .stability import sampled_loop_spectral_radius, stability_report
 from .svr import SplineSVR
 
-PAPER_KP, PAPER_KD = 5.0, 1.0
-PAPER_C, PAPER_EPSILON = 1e5, 1e-4
-SAMPLE_PERIOD = 1e-3
+PAPER_KP, PAPER_KD = paper.KP, paper.KD
+PAPER_C, PAPER_EPSILON = paper.C, paper.EPSILON
+SAMPLE_PERIOD = paper.SAMPLE_PERIOD
 SYSTEMS = {
-    "system1": ("Table 1 LuGre", 0.0022, LuGreFriction.table1),
-    "system2": ("Table 2 Stribeck", 0.0026, StribeckFriction.table2),
+    "system1": ("Table 1 LuGre", paper.MASS["system1"], LuGreFriction.table1),
+    "system2": ("Table 2 Stribeck", paper.MASS["system2"], StribeckFriction.table2),
 }
 # Acceptance of issue 2: RMS e of PD + SVM at most this fraction of PD's, per system.
 REQUIRED_RATIO = {"system1": 0.1, "system2": 0.5}

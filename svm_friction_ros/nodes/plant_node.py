@@ -39,6 +39,7 @@ from svm_friction_ros.nodes.common import (declare_loop_parameters, declare_tabl
                                            loop_subscription, Param, publish_if_read,
                                            reduce_timer_slack, run_node, stamp_ns,
                                            steady_timer, time_msg, write_report)
+from svm_friction_ros.paper import MASS, SAMPLE_PERIOD
 from svm_friction_ros.plant import (DEFAULT_VELOCITY_LIMIT, HardwareOptions, PlantTripped,
                                     ServoPlant)
 from svm_friction_ros.topics import CLOCK, COMMAND, DIAGNOSTICS, FRICTION, LOOP_TOPICS, STATE
@@ -46,7 +47,8 @@ from svm_friction_ros.topics import CLOCK, COMMAND, DIAGNOSTICS, FRICTION, LOOP_
 SYSTEMS = ("lugre", "lugre_nominal", "stribeck")
 REALTIME_LOOPS = ("deadline", "ros_timer")
 OVERRUN_POLICIES = DeadlineClock.POLICIES
-DEFAULT_MASS = {"lugre": 0.0022, "lugre_nominal": 0.0022, "stribeck": 0.0026}
+DEFAULT_MASS = {"lugre": MASS["system1"], "lugre_nominal": MASS["system1"],
+                "stribeck": MASS["system2"]}
 # round trips are measured from the state's publish time, kept for this many recent samples
 PUBLISH_TIME_RING = 256
 # what a recorder must have subscribed to before sample 0, so a bag holds the run from its start
@@ -70,7 +72,7 @@ PLANT_PARAMETERS = (
           "realtime (wall-clock deadlines, stale commands held)", choices=CLOCK_MODES),
     Param("real_time_factor", 1.0, "paced: sample time per wall time, at most (0: as fast as the "
           "controller answers)", (0.0, 1000.0), live=True),
-    Param("sample_period", 0.001, "T [s]", (1e-4, 0.1)),
+    Param("sample_period", SAMPLE_PERIOD, "T [s]", (1e-4, 0.1)),
     Param("watchdog_timeout", 0.02, "realtime: zero torque after this long without a command [s]",
           (0.002, 10.0), live=True),
     Param("command_timeout", 1.0, "paced: zero torque for a sample whose command has not come "
