@@ -27,7 +27,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 import yaml
 
-from svm_friction_ros.launch import (compensator_parameters, CONFIG_FILES,
+from svm_friction_ros.launch import (compensator_parameters, COMPENSATORS, CONFIG_FILES,
                                      FASTDDS_PROFILE_VARIABLE, node_section)
 
 PACKAGE = "svm_friction_ros"
@@ -35,9 +35,8 @@ REALTIME_PRIORITY = 50
 ARGUMENTS = (
     ("system", "1", ["1", "2"],
      "1: LuGre friction, paper Table 1; 2: set-valued Stribeck, Table 2"),
-    ("compensator", "", None, "the controller's compensator: pd, pid, coulomb_viscous, "
-                              "stribeck, lugre_observer, svm ('' = svm with a model, else the "
-                              "parameter file's pd)"),
+    ("compensator", "", ["", *COMPENSATORS], "the controller's compensator ('' = svm with a "
+                                             "model, else the parameter file's pd)"),
     ("model", "", None, "model file (trainer_node output) of the compensator; alone: an SVR "
                         "(compensator:=svm); '' = none"),
     ("record", "false", ["true", "false"], "also run recorder_node, writing an MCAP bag"),

@@ -29,6 +29,12 @@ import time
 from .loop_core import CLOCK_MODES
 
 CONFIG_FILES = {1: "system1_lugre.yaml", 2: "system2_stribeck.yaml"}
+# The controller's compensators, and of those that take a model file the file's kind
+# (compensators.compensator_kind; trainer_node writes them under the same names). Here, where the
+# launchers offer them, so that controller and trainer share them without importing a fit.
+COMPENSATORS = ("pd", "pid", "coulomb_viscous", "stribeck", "lugre_observer", "svm")
+MODEL_KINDS = {"svm": "svr", "coulomb_viscous": "coulomb_viscous", "stribeck": "stribeck",
+               "lugre_observer": "lugre_observer"}
 DISCOVERY_PROFILE = "fastdds_discovery.xml"
 # the name Fast DDS 2.14 (Jazzy) reads
 FASTDDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
@@ -138,9 +144,9 @@ def parse_arguments(argv=None) -> argparse.Namespace:
     parser.add_argument("--model", type=Path,
                         help="model file (trainer_node output) of the compensator; alone: an SVR "
                              "(--compensator svm)")
-    parser.add_argument("--compensator",
-                        help="the controller's compensator: pd, pid, coulomb_viscous, stribeck, "
-                             "lugre_observer, svm (default: svm with --model, else pd)")
+    parser.add_argument("--compensator", choices=COMPENSATORS,
+                        help="the controller's compensator (default: svm with --model, else the "
+                             "parameter file's pd)")
     parser.add_argument("--compensation-input", choices=("measured", "desired"))
     parser.add_argument("--record", action="store_true", help="also run the recorder node")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="logs, reports, bag")

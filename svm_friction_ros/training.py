@@ -15,16 +15,12 @@ import numpy as np
 from svm_friction_ros.compensators import (CoulombViscous, DEFAULT_SAMPLE_PERIOD, LuGreObserver,
                                            StribeckMap)
 from svm_friction_ros.identification import Pairs, reduce_pairs
+from svm_friction_ros.launch import MODEL_KINDS
 from svm_friction_ros.svr import SplineSVR
 
 JUMP_HALF_WIDTH = 0.05
 """|v| below this is the friction jump, where no smooth fit can meet (15); fit errors are also
 reported away from it."""
-
-MODEL_KINDS = {"svm": "svr", "coulomb_viscous": "coulomb_viscous", "stribeck": "stribeck",
-               "lugre_observer": "lugre_observer"}
-"""What the trainer can fit, by the controller's compensator name, and the model-file kind
-(``compensators.compensator_kind``) each gives."""
 
 
 def identify_laws(velocity, friction, sample_period: float = DEFAULT_SAMPLE_PERIOD) -> dict:
@@ -116,7 +112,8 @@ def train(pairs: Pairs, kinds=("svm",), C: float = 1e5, epsilon: float = 1e-4, b
     """
     Reduce the pairs as asked, fit every kind in ``kinds`` on them, and report each one's error.
 
-    Return {kind: (model, report)} in the order of ``kinds`` (``MODEL_KINDS``' names). The error
+    Return {kind: (model, report)} in the order of ``kinds`` (``launch.MODEL_KINDS``' names, the
+    controller's compensators with a model file). The error
     is given both on what was fitted and on every extracted pair, so the cost of binning or
     decimation is visible. The laws are identified together (``identify_laws``), so their
     reports share one solve time.

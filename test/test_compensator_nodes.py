@@ -22,13 +22,12 @@ from ros_harness import CONFIG, latest_values, stamp_ns
 from simulated_bags import paper_pd_run, write_run_bag
 from svm_friction_ros.compensators import (build_controller, compensator_kind, IntegralAction,
                                            load_compensator)
+from svm_friction_ros.launch import COMPENSATORS, MODEL_KINDS
 from svm_friction_ros.reference import SineReference
-from svm_friction_ros.training import MODEL_KINDS
 
 SYSTEM1 = CONFIG / "system1_lugre.yaml"
 STARTUP = 30.0
 TRAINER = str(Path(sys.executable).parent / "trainer_node")
-SWITCH_ORDER = ("pd", "pid", "coulomb_viscous", "stribeck", "lugre_observer", "svm")
 BURST = 8          # states published before waiting for their commands (the reader keeps 10)
 
 
@@ -128,7 +127,7 @@ def test_a_running_controller_switched_through_every_compensator_answers_as_its_
     files, _ = trained
     bench = Bench(ros_graph, ros_probe)
     samples = 40
-    for name in SWITCH_ORDER:
+    for name in COMPENSATORS:
         values = {"compensator": name}
         if name in MODEL_KINDS:
             values["model_path"] = str(files[name])

@@ -30,6 +30,7 @@ from sensor_msgs.msg import JointState
 from svm_friction_ros.compensators import (build_controller, compensator_kind, IntegralAction,
                                            load_compensator, PIDController)
 from svm_friction_ros.control import COMPENSATION_INPUTS, PDSVMController
+from svm_friction_ros.launch import COMPENSATORS, MODEL_KINDS
 from svm_friction_ros.loop_core import MicrosecondHistogram
 from svm_friction_ros.nodes.common import (declare_loop_parameters, describe, diagnostic_status,
                                            joint_state, loop_publisher, loop_subscription,
@@ -38,11 +39,8 @@ from svm_friction_ros.nodes.common import (declare_loop_parameters, describe, di
 from svm_friction_ros.reference import SineReference, VelocityStaircase
 from svm_friction_ros.stability import sampled_loop_spectral_radius
 from svm_friction_ros.topics import COMMAND, DIAGNOSTICS, ERROR, ESTIMATE, REFERENCE, STATE
-from svm_friction_ros.training import MODEL_KINDS
 from svm_friction_ros.validation import choice, positive
 
-# pd and pid need no model file; the others take model_path's, of kind MODEL_KINDS[name]
-COMPENSATORS = ("pd", "pid", "coulomb_viscous", "stribeck", "lugre_observer", "svm")
 REFERENCE_TYPES = ("sine", "staircase")
 BAD_STATE_KINDS = ("wrong_length", "non_finite", "out_of_order", "stamp_jump", "non_finite_torque")
 # name: (default, description[, (low, high)]) of every live parameter. The ranges (inclusive) are

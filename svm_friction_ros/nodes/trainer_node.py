@@ -28,9 +28,10 @@ from svm_friction_ros.compensators import save_compensator
 from svm_friction_ros.files import ensure_writable
 from svm_friction_ros.identification import (pairs_from_dynamics, pairs_from_friction,
                                              pairs_from_staircase)
+from svm_friction_ros.launch import MODEL_KINDS
 from svm_friction_ros.nodes.common import create_or_report, describe
 from svm_friction_ros.topics import FRICTION, REFERENCE, STATE
-from svm_friction_ros.training import MODEL_KINDS, train
+from svm_friction_ros.training import train
 
 SOURCES = ("friction", "dynamics", "staircase")
 KINDS = (*MODEL_KINDS, "all")
