@@ -1,9 +1,10 @@
 """
 SVR benchmark: fit time and peak memory, the sparse primal against the alternatives.
 
-Fit time and peak memory of the sparse primal against the dense dual (OSQP), scikit-learn's
-libsvm (precomputed kernel) with its objective, the OSQP back end and an un-whitened state-space
-form on the same data, and the predict_one latency.
+Fit time and peak memory of the sparse primal against the references of ``svr_reference`` (the
+dense dual in OSQP, OSQP on the sparse form), scikit-learn's libsvm (precomputed kernel) with its
+objective and an un-whitened state-space form on the same data; the predict_one latency of the
+model and of the estimator; the import time of the model's module against the estimator's.
 
     .venv/bin/python bench/bench_svr.py                 # 300, 1,000, 20,000, 100,000 samples
     .venv/bin/python bench/bench_svr.py --skip-largest  # without 100,000
@@ -36,6 +37,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from svm_friction_ros.friction import LuGreFriction  # noqa: E402
 from svm_friction_ros.svr import spline_kernel, SplineSVR  # noqa: E402
+from svm_friction_ros.svr_reference import ReferenceSplineSVR  # noqa: E402
 
 C, EPS = 1e5, 1e-4
 
@@ -69,7 +71,10 @@ def child(kind, n, solver, backend, trace=False):
         tracemalloc.start()
     c0 = time.process_time()
     t0 = time.perf_counter()
-    m = SplineSVR(C=C, epsilon=EPS, solver=solver, backend=backend).fit(v, y)
+    if solver == "sparse" and backend in (None, "clarabel"):
+        m = SplineSVR(C=C, epsilon=EPS).fit(v, y)
+    else:
+        m = ReferenceSplineSVR(C=C, epsilon=EPS, solver=solver, backend=backend).fit(v, y)
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
     tm_peak = tracemalloc.get_traced_memory()[1] if trace else float("nan")
@@ -185,6 +190,24 @@ def latency(model, n_calls=100_000):
     return np.percentile(laps, [50, 99]) / 1e3, np.percentile(empty, [50, 99]) / 1e3
 
 
+def import_time(module, runs=15):
+    """
+    Return the median wall time (s) of ``import module`` in fresh processes.
+
+    And the solver modules (clarabel, osqp, scipy) it loaded.
+    """
+    code = (f"import sys, time; t = time.perf_counter(); import {module}; "
+            "d = time.perf_counter() - t; "
+            "print(d, [m for m in ('clarabel', 'osqp', 'scipy') if m in sys.modules])")
+    times, loaded = [], ""
+    for _ in range(runs):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             check=True).stdout.split(maxsplit=1)
+        times.append(float(out[0]))
+        loaded = out[1].strip()
+    return float(np.median(times)), loaded
+
+
 def thread_counts(sizes):
     """
     Return the Clarabel fits in fresh processes with RAYON_NUM_THREADS = 1, 2, 4, 8.
@@ -296,9 +319,18 @@ def main():
     for n in (300, sizes[-1]):
         v, y = dataset("uniform", n)
         m = SplineSVR(C=C, epsilon=EPS).fit(v, y)
-        (p50, p99), (o50, o99) = latency(m)
-        print(f"  model of {n:>6} samples ({len(m.knots_):>6} knots): p50 {p50:.2f}  p99 {p99:.2f}"
-              f"   (timer alone p50 {o50:.2f} p99 {o99:.2f})")
+        for name, predictor in (("SplineFrictionModel", m.model_), ("SplineSVR", m)):
+            (p50, p99), (o50, o99) = latency(predictor)
+            print(f"  {name:<19} of {n:>6} samples ({len(m.knots_):>6} knots): p50 {p50:.2f}  "
+                  f"p99 {p99:.2f}   (timer alone p50 {o50:.2f} p99 {o99:.2f})")
+
+    print("\n## import time, fresh process, median of 15 (ms)")
+    numpy_s, _ = import_time("numpy")
+    model_s, model_loads = import_time("svm_friction_ros.friction_model")
+    svr_s, svr_loads = import_time("svm_friction_ros.svr")
+    print(f"  numpy alone {1e3 * numpy_s:.0f}; svm_friction_ros.friction_model "
+          f"{1e3 * model_s:.0f} (loads {model_loads}); svm_friction_ros.svr {1e3 * svr_s:.0f} "
+          f"(loads {svr_loads}); svr / model {svr_s / model_s:.1f}x")
 
 
 if __name__ == "__main__":

@@ -17,12 +17,14 @@ u = −kp·e − kd·ė + f̂(v) with it:
 The PID is a different law (an integral of the error, not a function of the velocity), so it is
 its own controller, ``PIDController``, with the same ``command(t, x, v)``; its model file holds
 ``IntegralAction`` (kind ``pid``). ``build_controller`` makes the right controller for any of
-these and for a ``SplineSVR``.
+these and for the SVR's ``SplineFrictionModel`` (or the ``SplineSVR`` that fitted it).
 
 Model files: one versioned JSON format (``FORMAT_NAME``) with a ``kind`` and flat
 ``parameters``, written atomically by ``save_compensator``; ``load_compensator`` reads any kind,
-the SVR's own model file included (kind ``svr``), and refuses bad files with a
-``ModelFileError`` naming the file and the problem.
+the SVR's own model file included (kind ``svr``, read as the numpy-only
+``SplineFrictionModel``), and refuses bad files with a ``ModelFileError`` naming the file and the
+problem. Importing this module loads no QP solver and no scipy (the 1 kHz controller loads its
+model through it): ``svr`` and ``scipy.optimize`` are imported where a fit needs them.
 """
 from __future__ import annotations
 
@@ -31,12 +33,11 @@ import math
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from .control import ControlOutput, PDSVMController
 from .files import read_json_document, write_atomically
 from .friction import checked_number, directional_pair, TABLE1_SIGMA0, TABLE1_SIGMA1
-from .svr import FORMAT_NAME as SVR_FORMAT_NAME, ModelFileError, SplineSVR
+from .friction_model import FORMAT_NAME as SVR_FORMAT_NAME, ModelFileError, SplineFrictionModel
 
 FORMAT_NAME = "svm_friction_ros.compensator"
 FORMAT_VERSION = 1
@@ -207,6 +208,8 @@ class StribeckMap(_Law):
         the cost is not convex in v_s, from v_s = 1e-3, 1e-2 and 1e-1 of the largest |v|; the
         best of the three is kept. ``sliding_only`` as for ``CoulombViscous.fit``.
         """
+        from scipy.optimize import least_squares   # here: a controller imports this module
+
         sides = _sides(velocity, friction, sliding_only)
         start = start or CoulombViscous.fit(velocity, friction, sliding_only)
         fitted = {name: [] for name in cls.PAIRS}
@@ -372,11 +375,14 @@ class PIDController(PDSVMController):
 
 
 def compensator_kind(compensator) -> str:
-    """Return the model-file kind of a compensator object ("svr" for a SplineSVR)."""
-    if isinstance(compensator, SplineSVR):
+    """Return the model-file kind of a compensator ("svr": SplineFrictionModel or SplineSVR)."""
+    if isinstance(compensator, SplineFrictionModel):
         return "svr"
     if isinstance(compensator, _Law):
         return compensator.KIND
+    from .svr import SplineSVR      # only here: importing it loads the QP solvers
+    if isinstance(compensator, SplineSVR):
+        return "svr"
     raise TypeError(f"not a compensator: {compensator!r}")
 
 
@@ -416,13 +422,13 @@ def compensator_document(compensator, training: dict | None = None) -> dict:
 def save_compensator(compensator, path, overwrite: bool = False,
                      training: dict | None = None) -> Path:
     """
-    Write the model file of a compensator (JSON, UTF-8; a SplineSVR writes its own format).
+    Write the model file of a compensator (JSON, UTF-8; the SVR's model writes its own format).
 
     Refuses to replace an existing file unless ``overwrite``; the file appears complete or not at
     all (written aside, then renamed). ``training``: JSON-able notes on where it came from.
     """
     path = Path(path)
-    if isinstance(compensator, SplineSVR):
+    if compensator_kind(compensator) == "svr":
         return compensator.save(path, overwrite=overwrite)
     text = json.dumps(compensator_document(compensator, training), indent=1, allow_nan=False)
     return write_atomically(path, text + "\n", overwrite)
@@ -432,7 +438,7 @@ def load_compensator(path):
     """
     Read and validate a model file of any kind; return the compensator object.
 
-    A SplineSVR model file (kind "svr") gives ``SplineSVR.load``'s model. A bad file raises
+    A SplineSVR model file (kind "svr") gives its ``SplineFrictionModel``. A bad file raises
     ``ModelFileError`` naming the file and the problem.
     """
     path = Path(path)
@@ -444,7 +450,7 @@ def load_compensator(path):
     if not isinstance(doc, dict):
         raise bad("not a model file (top level is not a JSON object)")
     if doc.get("format") == SVR_FORMAT_NAME:
-        return SplineSVR.load(path)
+        return SplineFrictionModel.from_dict(doc, bad)
     if doc.get("format") != FORMAT_NAME:
         raise bad(f"wrong format {doc.get('format')!r} (expected {FORMAT_NAME!r} or "
                   f"{SVR_FORMAT_NAME!r})")

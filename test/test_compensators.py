@@ -1,16 +1,19 @@
 """The compensators' laws against hand-written formulas, their fits and their model files."""
 import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
-from svm_friction_ros.compensators import (build_controller, CoulombViscous, FORMAT_NAME,
-                                           IntegralAction, KINDS, load_compensator,
+from svm_friction_ros.compensators import (build_controller, compensator_kind, CoulombViscous,
+                                           FORMAT_NAME, IntegralAction, KINDS, load_compensator,
                                            LuGreObserver, NoCompensation, PIDController,
                                            save_compensator, StribeckMap)
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import StribeckFriction
+from svm_friction_ros.friction_model import SplineFrictionModel
 from svm_friction_ros.reference import SineReference
 from svm_friction_ros.svr import ModelFileError, SplineSVR
 
@@ -174,9 +177,39 @@ def test_model_files_round_trip_every_kind(tmp_path):
             save_compensator(law, path)
     svr = SplineSVR(C=1e3, epsilon=1e-3).fit(np.linspace(-1, 1, 41),
                                              np.tanh(20 * np.linspace(-1, 1, 41)))
-    loaded = load_compensator(save_compensator(svr, tmp_path / "svr.json"))
-    assert isinstance(loaded, SplineSVR) and loaded.predict_one(0.3) == svr.predict_one(0.3)
+    path = save_compensator(svr, tmp_path / "svr.json")
+    loaded = load_compensator(path)     # the numpy-only model, what a controller runs
+    assert isinstance(loaded, SplineFrictionModel)
+    assert loaded.predict_one(0.3) == svr.predict_one(0.3)
+    assert compensator_kind(loaded) == compensator_kind(svr) == "svr"
+    again = save_compensator(loaded, tmp_path / "svr-again.json")
+    assert again.read_text() == path.read_text()
+    with pytest.raises(FileExistsError, match=str(path)):
+        save_compensator(loaded, path)
     assert set(KINDS) == {"pd", "pid", "coulomb_viscous", "stribeck", "lugre_observer", "svr"}
+
+
+def test_loading_an_svr_model_imports_no_solver(tmp_path):
+    """
+    A fresh process that imports the compensators and runs an SVR model file has no solver.
+
+    No QP solver, no scipy in sys.modules: what the 1 kHz controller loads.
+    """
+    v = np.linspace(-1, 1, 41)
+    path = save_compensator(SplineSVR(C=1e3, epsilon=1e-3).fit(v, np.tanh(20 * v)),
+                            tmp_path / "svr.json")
+    code = ("import sys\n"
+            "from svm_friction_ros.compensators import compensator_kind, load_compensator\n"
+            "model = load_compensator(sys.argv[1])\n"
+            "print(compensator_kind(model), model.predict_one(0.3))\n"
+            "print([m for m in ('clarabel', 'osqp', 'scipy', 'scipy.sparse')\n"
+            "       if m in sys.modules])\n")
+    child = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True,
+                           text=True, timeout=60)
+    assert child.returncode == 0, child.stderr[-2000:]
+    kind_line, modules_line = child.stdout.splitlines()
+    assert kind_line.split()[0] == "svr"
+    assert modules_line == "[]"
 
 
 def _document(**changes):

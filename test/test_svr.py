@@ -1,15 +1,18 @@
 """
-Spline-kernel ε-SVR.
+Spline-kernel ε-SVR and its numpy-only model.
 
 Kernel (12), the sparse primal against an independent dense dual (11), prediction paths (fast
-scalar, vectorised, the paper's (14)), model file.
+scalar, vectorised, the paper's (14)), the estimator's scikit-learn plumbing, the model
+(``SplineFrictionModel``: what a controller imports, without solvers) and its file.
 
 References are written here, not imported from the code under test: the kernel in Gunn's
 integral form and by quadrature, the static friction map of Table 1, the dense dual (11) in its
 literal (α, α*) variables solved by a different solver (Clarabel interior point) than the dense
-code path of the module (OSQP on (β, α)).  The reference is deterministic: its direct solver is
-Clarabel's single-threaded QDLDL, and a test solves it with RAYON_NUM_THREADS = 1, 2, 4, 8.
+reference of the package (``svr_reference``: OSQP on (β, α)), the cubic Hermite spline by
+scipy.  The reference is deterministic: its direct solver is Clarabel's single-threaded QDLDL,
+and a test solves it with RAYON_NUM_THREADS = 1, 2, 4, 8.
 """
+import inspect
 import json
 import os
 from pathlib import Path
@@ -21,10 +24,13 @@ import clarabel
 import numpy as np
 import pytest
 from scipy.integrate import quad
+from scipy.interpolate import CubicHermiteSpline
 import scipy.sparse as sp
 
+from svm_friction_ros.friction_model import SplineFrictionModel
 from svm_friction_ros.svr import (FORMAT_NAME, FORMAT_VERSION, ModelFileError, spline_kernel,
                                   SplineSVR)
+from svm_friction_ros.svr_reference import ReferenceSplineSVR
 
 C, EPS = 1e5, 1e-4
 
@@ -187,7 +193,8 @@ def _solve_in_this_process():
     sparse = SplineSVR(C=C, epsilon=EPS).fit(v, y)
     vd = np.linspace(-1.2, 1.2, DENSE_CLARABEL_SAMPLES)
     yd = lugre_static(vd)
-    dense = SplineSVR(C=C, epsilon=EPS, solver="dense", backend="clarabel").fit(vd, yd)
+    dense = ReferenceSplineSVR(C=C, epsilon=EPS, solver="dense", backend="clarabel")
+    dense.fit(vd, yd)
     print(json.dumps({
         "threads_spawned": len(os.listdir("/proc/self/task")) - before,
         "reference": {"objective": _hex(ref_obj), "beta": _hex(ref_beta)},
@@ -242,14 +249,15 @@ def test_sparse_optimum_equals_independent_dense_dual_on_random_samples():
     assert SplineSVR().fit(v, y).objective_ == pytest.approx(ref_obj, rel=1e-6)
 
 
-def test_module_dense_dual_and_sparse_osqp_agree_with_reference(data300, reference300):
+def test_package_dense_dual_and_sparse_osqp_agree_with_reference(data300, reference300):
     ref_obj, _ = reference300
-    dense = SplineSVR(solver="dense").fit(*data300)          # OSQP, the design card's solver
+    dense = ReferenceSplineSVR().fit(*data300)       # dense dual, OSQP: the design card's solver
     assert dense.solver_ == "dense/osqp"
     assert dense.objective_ == pytest.approx(ref_obj, rel=1e-6)
-    dense_ipm = SplineSVR(solver="dense", backend="clarabel").fit(*data300)
+    dense_ipm = ReferenceSplineSVR(solver="dense", backend="clarabel").fit(*data300)
     assert dense_ipm.objective_ == pytest.approx(ref_obj, rel=1e-6)
-    sparse_osqp = SplineSVR(backend="osqp").fit(*data300)    # the other back end, kept and tested
+    # the other back end on the production form, kept as a reference and tested
+    sparse_osqp = ReferenceSplineSVR(solver="sparse", backend="osqp").fit(*data300)
     assert sparse_osqp.solver_ == "sparse/osqp"
     assert sparse_osqp.objective_ == pytest.approx(ref_obj, rel=1e-6)
 
@@ -362,7 +370,8 @@ def test_coincident_velocities_share_a_knot():
     primal, dual = certificate(m, v, y)
     assert primal == pytest.approx(m.objective_, rel=1e-9)
     assert primal - dual < 1e-6 * primal
-    assert SplineSVR(backend="osqp").fit(v, y).objective_ == pytest.approx(m.objective_, rel=1e-6)
+    osqp_fit = ReferenceSplineSVR(solver="sparse", backend="osqp").fit(v, y)
+    assert osqp_fit.objective_ == pytest.approx(m.objective_, rel=1e-6)
     # identical duplicates weigh like a doubled C
     u = np.unique(base)
     twice = SplineSVR(C=C).fit(np.concatenate([u, u]), np.concatenate([lugre_static(u)] * 2))
@@ -380,7 +389,9 @@ def test_bad_inputs_and_unfitted():
     with pytest.raises(ValueError):
         SplineSVR(C=-1).fit([0.0, 1.0], [1.0, 2.0])
     with pytest.raises(ValueError):
-        SplineSVR(solver="magic").fit([0.0, 1.0], [1.0, 2.0])
+        ReferenceSplineSVR(solver="magic").fit([0.0, 1.0], [1.0, 2.0])
+    with pytest.raises(ValueError):
+        ReferenceSplineSVR(solver="sparse", backend="magic").fit([0.0, 1.0], [1.0, 2.0])
     with pytest.raises(ValueError, match="distinct"):
         SplineSVR().fit([0.5, 0.5], [0.0, 1.0])
     one = SplineSVR(offset=1.0).fit([0.5, 0.5], [0.0, 1.0])      # knot 0 plus one data knot
@@ -399,9 +410,106 @@ def test_predict_one_agrees_with_predict_on_a_large_model():
     Its speed is measured by bench/bench_svr.py, not asserted here.
     """
     z = np.linspace(0.0, 2.4, 200_000)
-    m = SplineSVR._from_dict(_synthetic_doc(z), ModelFileError)
+    m = SplineFrictionModel.from_dict(_synthetic_doc(z))
     xs = np.random.default_rng(0).uniform(-1.5, 1.5, 2_000)
     np.testing.assert_allclose([m.predict_one(x) for x in xs], m.predict(xs), rtol=0, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------- estimator
+
+def test_parameters_are_the_signature_and_clone_refits_the_same(data300, sparse300):
+    """get_params reads __init__'s signature (as BaseEstimator does), so sklearn's clone works."""
+    clone = pytest.importorskip("sklearn.base").clone
+    for estimator in (SplineSVR(C=3.0, epsilon=1e-3, offset=2.0, tol=1e-8, max_iter=50),
+                      ReferenceSplineSVR(solver="sparse", backend="osqp")):
+        signature = inspect.signature(type(estimator).__init__).parameters
+        assert list(estimator.get_params()) == [name for name in signature if name != "self"]
+        copy = clone(estimator)
+        assert type(copy) is type(estimator) and copy.get_params() == estimator.get_params()
+    assert "solver" not in SplineSVR().get_params()          # one production fit
+    unfitted = clone(sparse300)
+    assert not hasattr(unfitted, "model_") and unfitted.get_params() == sparse300.get_params()
+    with pytest.raises(RuntimeError, match="not fitted"):
+        unfitted.predict([0.0])
+    v, _ = data300
+    np.testing.assert_array_equal(unfitted.fit(*data300).predict(v), sparse300.predict(v))
+    with pytest.raises(ValueError, match="unknown parameter"):
+        SplineSVR().set_params(solver="dense")
+    assert SplineSVR().set_params(C=7.0).C == 7.0
+
+
+# ---------------------------------------------------------------------------------- the model
+
+SOLVER_MODULES = ("clarabel", "osqp", "scipy", "scipy.sparse")
+
+
+def test_model_imports_no_solver_and_predicts_what_the_fits_did(tmp_path, data300, sparse300):
+    """
+    A fresh process that loads the model files has no QP solver and no scipy in sys.modules.
+
+    Its predictions are bitwise those of the estimators that fitted them: the production fit and
+    the dense dual (11) reference.
+    """
+    dense = ReferenceSplineSVR(solver="dense", backend="clarabel").fit(*data300)
+    fits = {"sparse": sparse300, "dense": dense}
+    paths = {name: str(fit.save(tmp_path / f"{name}.json")) for name, fit in fits.items()}
+    grid = np.linspace(-1.5, 1.5, 601)
+    code = ("import json, sys\n"
+            "from svm_friction_ros.friction_model import SplineFrictionModel\n"
+            "paths, grid = json.loads(sys.argv[1]), json.loads(sys.argv[2])\n"
+            "out = {}\n"
+            "for name, path in paths.items():\n"
+            "    m = SplineFrictionModel.load(path)\n"
+            "    out[name] = [[m.predict_one(x) for x in grid], m.predict(grid).tolist()]\n"
+            f"loaded = [m for m in {SOLVER_MODULES!r} if m in sys.modules]\n"
+            "print(json.dumps({'loaded': loaded, 'predictions': out}))\n")
+    child = subprocess.run([sys.executable, "-c", code, json.dumps(paths),
+                            json.dumps(grid.tolist())], capture_output=True, text=True,
+                           cwd=Path(__file__).resolve().parents[1], timeout=60)
+    assert child.returncode == 0, child.stderr[-2000:]
+    result = json.loads(child.stdout)
+    assert result["loaded"] == []
+    for name, fit in fits.items():
+        scalar, vector = result["predictions"][name]
+        assert scalar == [fit.predict_one(x) for x in grid], name
+        assert vector == fit.predict(grid).tolist(), name
+
+
+def test_model_is_the_cubic_hermite_spline_of_its_knots(data300, sparse300):
+    """
+    Between knots the cubic Hermite interpolant (scipy's, here) of values and slopes; linear out.
+
+    For the production fit and the dense dual (11) reference, whose knot values are (14) of its
+    dual coefficients (to the rounding of sums of terms up to C).
+    """
+    dense = ReferenceSplineSVR(solver="dense", backend="clarabel").fit(*data300).model_
+    for model in (sparse300.model_, dense):
+        z, F, D = model.knots, model.values, model.slopes
+        s = np.concatenate([np.linspace(z[0], z[-1], 2001), z])
+        expected = CubicHermiteSpline(z, F, D)(s)
+        v = s - model.offset
+        np.testing.assert_allclose(model.predict(v), expected, rtol=0, atol=1e-12)
+        np.testing.assert_allclose([model.predict_one(x) for x in v], expected, rtol=0,
+                                   atol=1e-12)
+        outside = np.array([z[0] - 0.3, z[0] - 1e-3, z[-1] + 1e-3, z[-1] + 0.3])
+        linear = np.where(outside < z[0], F[0] + D[0] * (outside - z[0]),
+                          F[-1] + D[-1] * (outside - z[-1]))
+        np.testing.assert_allclose(model.predict(outside - model.offset), linear, rtol=0,
+                                   atol=1e-12)
+    zs = dense.support_vectors + dense.offset
+    paper = gunn_kernel(dense.knots, zs) @ dense.dual_coef + dense.intercept
+    np.testing.assert_allclose(dense.values, paper, rtol=0, atol=1e-8)
+
+
+def test_support_vectors_are_the_non_zero_multipliers(data300, sparse300):
+    """One meaning: the samples with α* − α ≠ 0, counted by the file's training.n_support."""
+    v, _ = data300
+    beta = np.zeros(len(v))
+    beta[sparse300.support_] = sparse300.dual_coef_
+    np.testing.assert_array_equal(sparse300.support_, np.flatnonzero(beta))
+    np.testing.assert_array_equal(sparse300.support_vectors_, v[sparse300.support_])
+    assert sparse300.to_dict()["training"]["n_support"] == len(sparse300.support_vectors_)
+    assert np.all(sparse300.dual_coef_ != 0.0)
 
 
 # ---------------------------------------------------------------------------------- model file
@@ -431,6 +539,12 @@ def test_model_round_trip_is_exact(tmp_path, sparse300, data300):
     # plain JSON text, no code
     doc = json.loads(path.read_text(encoding="utf-8"))
     assert doc["format"] == FORMAT_NAME and doc["version"] == FORMAT_VERSION
+    # the model alone reads the same file, and writes it back to the same text
+    model = SplineFrictionModel.load(path)
+    assert [model.predict_one(x) for x in grid] == [sparse300.predict_one(x) for x in grid]
+    np.testing.assert_array_equal(model.predict(grid), sparse300.predict(grid))
+    assert model.save(tmp_path / "again.json").read_text() == path.read_text()
+    assert SplineSVR.load(path).get_params() == sparse300.get_params()
 
 
 def test_save_refuses_to_overwrite(tmp_path, sparse300):
@@ -484,14 +598,16 @@ def test_every_bad_file_is_refused_with_its_name(tmp_path, sparse300):
         path = tmp_path / f"bad-{case}.json"
         if content is not None:
             (path.write_bytes if isinstance(content, bytes) else path.write_text)(content)
-        with pytest.raises(ModelFileError) as info:
-            SplineSVR.load(path)
-        message = str(info.value)
-        assert str(path) in message, case
-        assert needle.lower() in message.lower(), (case, message)
-        assert isinstance(info.value, ValueError)
+        for load in (SplineSVR.load, SplineFrictionModel.load):
+            with pytest.raises(ModelFileError) as info:
+                load(path)
+            message = str(info.value)
+            assert str(path) in message, case
+            assert needle.lower() in message.lower(), (case, message)
+            assert isinstance(info.value, ValueError)
         seen.add(case)
     assert len(seen) >= 20
     # a directory is not a model file either
-    with pytest.raises(ModelFileError, match="cannot read"):
-        SplineSVR.load(tmp_path)
+    for load in (SplineSVR.load, SplineFrictionModel.load):
+        with pytest.raises(ModelFileError, match="cannot read"):
+            load(tmp_path)
