@@ -14,6 +14,9 @@ from ros_harness import RosGraph, RosProbe  # noqa: E402
 from svm_friction_ros.launch import (DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,  # noqa: E402
                                      package_config)
 
+# tests that use these start ROS 2 nodes (or a colcon build) as processes: marked `ros`
+PROCESS_FIXTURES = {"ros_graph", "ros_probe", "ros2_graph", "ros2_probe", "colcon_install"}
+
 # the test process's own participant (the probe) announces itself as the nodes do
 os.environ.setdefault(FASTDDS_PROFILE_VARIABLE, str(package_config(DISCOVERY_PROFILE)))
 
@@ -45,3 +48,15 @@ def ros2_probe(ros2_graph):
     probe = RosProbe(ros2_graph, "ros2_cli_probe")
     yield probe
     probe.close()
+
+
+def pytest_collection_modifyitems(items):
+    """
+    Mark every test that starts processes through the fixtures `ros`.
+
+    So `pytest -m "not ros"` (make test-unit) runs the fast in-process part; tests that start
+    processes otherwise carry the marker themselves.
+    """
+    for item in items:
+        if PROCESS_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.ros)

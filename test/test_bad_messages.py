@@ -33,6 +33,8 @@ from ros_harness import (CONFIG, graph_with_probe, latest_values, private_domain
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.reference import SineReference
 
+pytestmark = pytest.mark.ros      # every test here starts processes
+
 SYSTEM1 = CONFIG / "system1_lugre.yaml"
 STARTUP = 30.0
 KINDS = ("wrong_length", "non_finite", "out_of_order", "stamp_jump", "non_finite_torque")

@@ -263,6 +263,7 @@ def test_repair_of_a_complete_bag_only_rebuilds_metadata(bag):
         assert reader.message_count == 3300
 
 
+@pytest.mark.ros
 def test_repair_command_reports_in_one_line_without_traceback(tmp_path, bag):
     truncate(bag, 0.5)
     ok = subprocess.run([str(BIN / "bag_repair"), str(bag), "--discard-damaged"],

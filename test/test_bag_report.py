@@ -16,6 +16,8 @@ from svm_friction_ros.bag.reader import BagError
 from svm_friction_ros.bag_report import trajectory_from_bag, write_report
 from svm_friction_ros.metrics import compute_metrics, read_metrics_csv
 
+pytestmark = pytest.mark.ros      # every test here starts processes
+
 FIELDS = ("measured_position", "measured_velocity", "velocity", "reference_position",
           "reference_velocity", "reference_acceleration", "position_error", "velocity_error",
           "friction", "friction_estimate", "compensation_velocity", "torque")

@@ -25,6 +25,8 @@ from svm_friction_ros.compensators import (build_controller, compensator_kind, I
 from svm_friction_ros.launch import COMPENSATORS, MODEL_KINDS
 from svm_friction_ros.reference import SineReference
 
+pytestmark = pytest.mark.ros      # every test here starts processes
+
 SYSTEM1 = CONFIG / "system1_lugre.yaml"
 STARTUP = 30.0
 TRAINER = str(Path(sys.executable).parent / "trainer_node")

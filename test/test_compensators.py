@@ -189,6 +189,7 @@ def test_model_files_round_trip_every_kind(tmp_path):
     assert set(KINDS) == {"pd", "pid", "coulomb_viscous", "stribeck", "lugre_observer", "svr"}
 
 
+@pytest.mark.ros
 def test_loading_an_svr_model_imports_no_solver(tmp_path):
     """
     A fresh process that imports the compensators and runs an SVR model file has no solver.

@@ -192,6 +192,7 @@ def unwritable_places(tmp_path: Path) -> dict:
     return {"under_a_file": regular / "out", "in_proc": Path("/proc/svm_friction_test_out")}
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("place", ["under_a_file", "in_proc"])
 def test_trainer_refuses_an_unwritable_model_folder_before_reading_the_bag(tmp_path, place):
     bag = write_run_bag(tmp_path / "bag", paper_pd_run(0.5),

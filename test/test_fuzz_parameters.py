@@ -24,6 +24,8 @@ from sensor_msgs.msg import JointState
 from param_client import ParameterClient
 from ros_harness import CONFIG, graph_with_probe, private_domain_id
 
+pytestmark = pytest.mark.ros      # every test here starts processes
+
 
 SYSTEM1 = CONFIG / "system1_lugre.yaml"
 STARTUP = 30.0

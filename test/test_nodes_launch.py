@@ -3,7 +3,11 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from ros_harness import free_domain_id
+
+pytestmark = pytest.mark.ros      # every test here starts processes
 
 
 def test_main_command_runs_the_loop_and_prints_the_summary(tmp_path):

@@ -8,6 +8,7 @@ from pathlib import Path
 import subprocess
 import sys
 
+import pytest
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
 
@@ -16,6 +17,8 @@ from ros_harness import free_domain_id, isolated_ros_env
 from svm_friction_ros.bag.reader import BagReader
 from svm_friction_ros.metrics import read_metrics_csv
 from svm_friction_ros.svr import SplineSVR
+
+pytestmark = pytest.mark.ros      # every test here starts processes
 
 RUNS = ("system1_pd", "system1_pd_svm", "system2_pd", "system2_pd_svm")
 

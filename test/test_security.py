@@ -68,6 +68,7 @@ def refused_cleanly(done, *words):
 
 # --- the main command's discovery ------------------------------------------------------------
 
+@pytest.mark.ros
 def test_main_command_limits_discovery_to_this_host_and_uses_the_domain_id_asked_for(tmp_path):
     domain = free_domain_id()
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
@@ -196,6 +197,7 @@ def assert_bag_refused_unrun(bag: Path, names: str, marker: Path, work: Path) ->
     assert not marker.exists()
 
 
+@pytest.mark.ros
 def test_python_tags_in_bag_metadata_are_refused_unrun(tmp_path):
     marker = tmp_path / "PWNED"
     bag = write_run_bag(tmp_path / "bag", paper_pd_run(0.2),
@@ -209,6 +211,7 @@ def test_python_tags_in_bag_metadata_are_refused_unrun(tmp_path):
     assert_bag_refused_unrun(bag, "metadata.yaml", marker, tmp_path)
 
 
+@pytest.mark.ros
 def test_python_tags_in_a_channels_qos_record_are_refused_unrun(tmp_path):
     marker = tmp_path / "PWNED"
     payload = yaml_payload(marker).encode()
@@ -271,6 +274,7 @@ def outside_bag(tmp_path_factory):
     return write_run_bag(root / "victim", paper_pd_run(0.5))
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("trick", ["relative_path", "absolute_path", "symlinked_file"])
 def test_a_bag_pointing_outside_its_folder_is_refused_and_nothing_outside_is_touched(
         tmp_path, outside_bag, trick):
@@ -303,6 +307,7 @@ def test_a_bag_pointing_outside_its_folder_is_refused_and_nothing_outside_is_tou
     assert watched.exists()
 
 
+@pytest.mark.ros
 def test_topic_and_type_names_that_look_like_paths_are_only_names(tmp_path):
     work = tmp_path / "a" / "b" / "work"        # "../../etc" from here is tmp_path/a/etc
     work.mkdir(parents=True)

@@ -205,6 +205,7 @@ def _solve_in_this_process():
                            "intercept": _hex(dense.intercept_)}}))
 
 
+@pytest.mark.ros
 def test_reference_and_clarabel_fits_do_not_depend_on_the_thread_count(sparse300, reference300):
     """
     Fresh processes with RAYON_NUM_THREADS = 1, 2, 4, 8: the same results to the last bit.
@@ -443,6 +444,7 @@ def test_parameters_are_the_signature_and_clone_refits_the_same(data300, sparse3
 SOLVER_MODULES = ("clarabel", "osqp", "scipy", "scipy.sparse")
 
 
+@pytest.mark.ros
 def test_model_imports_no_solver_and_predicts_what_the_fits_did(tmp_path, data300, sparse300):
     """
     A fresh process that loads the model files has no QP solver and no scipy in sys.modules.

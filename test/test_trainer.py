@@ -16,6 +16,8 @@ from simulated_bags import paper_pd_run, write_run_bag
 from svm_friction_ros.friction import LuGreFriction
 from svm_friction_ros.svr import SplineSVR
 
+pytestmark = pytest.mark.ros      # every test here starts processes
+
 TRAINER = str(Path(sys.executable).parent / "trainer_node")
 
 
