@@ -27,7 +27,8 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 import yaml
 
-from svm_friction_ros.launch import (compensator_parameters, COMPENSATORS, CONFIG_FILES,
+from svm_friction_ros.compensators import COMPENSATORS
+from svm_friction_ros.launch import (compensator_parameters, CONFIG_FILES,
                                      FASTDDS_PROFILE_VARIABLE, node_section)
 
 PACKAGE = "svm_friction_ros"

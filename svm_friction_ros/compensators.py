@@ -327,6 +327,11 @@ class LuGreObserver(_Law):
 LAWS = {law.KIND: law for law in (NoCompensation, IntegralAction, CoulombViscous, StribeckMap,
                                   LuGreObserver)}
 KINDS = tuple(LAWS) + ("svr",)
+# The controller's compensators, and of those that take a model file the file's kind
+# (compensator_kind); trainer_node writes them under the same names.
+COMPENSATORS = ("pd", "pid", "coulomb_viscous", "stribeck", "lugre_observer", "svm")
+MODEL_KINDS = {"svm": "svr", "coulomb_viscous": "coulomb_viscous", "stribeck": "stribeck",
+               "lugre_observer": "lugre_observer"}
 
 
 class PIDController(PDSVMController):
@@ -354,6 +359,10 @@ class PIDController(PDSVMController):
     def reset(self) -> None:
         self.integral = 0.0
         self._t_previous = None
+
+    def continue_from(self, running: "PIDController") -> None:
+        """Take over a running PID's integral and last sample time (a bumpless gain change)."""
+        self.integral, self._t_previous = running.integral, running._t_previous
 
     def command(self, t: float, position: float, velocity: float) -> ControlOutput:
         xd, vd, ad = self.reference.sample(t)

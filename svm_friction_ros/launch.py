@@ -26,15 +26,10 @@ import subprocess
 import sys
 import time
 
+from .compensators import COMPENSATORS
 from .loop_core import CLOCK_MODES
 
 CONFIG_FILES = {1: "system1_lugre.yaml", 2: "system2_stribeck.yaml"}
-# The controller's compensators, and of those that take a model file the file's kind
-# (compensators.compensator_kind; trainer_node writes them under the same names). Here, where the
-# launchers offer them, so that controller and trainer share them without importing a fit.
-COMPENSATORS = ("pd", "pid", "coulomb_viscous", "stribeck", "lugre_observer", "svm")
-MODEL_KINDS = {"svm": "svr", "coulomb_viscous": "coulomb_viscous", "stribeck": "stribeck",
-               "lugre_observer": "lugre_observer"}
 DISCOVERY_PROFILE = "fastdds_discovery.xml"
 # the name Fast DDS 2.14 (Jazzy) reads
 FASTDDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"

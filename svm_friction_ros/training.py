@@ -13,9 +13,8 @@ import time
 import numpy as np
 
 from svm_friction_ros.compensators import (CoulombViscous, DEFAULT_SAMPLE_PERIOD, LuGreObserver,
-                                           StribeckMap)
+                                           MODEL_KINDS, StribeckMap)
 from svm_friction_ros.identification import Pairs, reduce_pairs
-from svm_friction_ros.launch import MODEL_KINDS
 from svm_friction_ros.svr import SplineSVR
 
 JUMP_HALF_WIDTH = 0.05
@@ -112,11 +111,10 @@ def train(pairs: Pairs, kinds=("svm",), C: float = 1e5, epsilon: float = 1e-4, b
     """
     Reduce the pairs as asked, fit every kind in ``kinds`` on them, and report each one's error.
 
-    Return {kind: (model, report)} in the order of ``kinds`` (``launch.MODEL_KINDS``' names, the
-    controller's compensators with a model file). The error
-    is given both on what was fitted and on every extracted pair, so the cost of binning or
-    decimation is visible. The laws are identified together (``identify_laws``), so their
-    reports share one solve time.
+    Return {kind: (model, report)} in the order of ``kinds`` (``compensators.MODEL_KINDS``'
+    names, the controller's compensators with a model file). The error is given both on what
+    was fitted and on every extracted pair, so the cost of binning or decimation is visible. The
+    laws are identified together (``identify_laws``), so their reports share one solve time.
     """
     unknown = [kind for kind in kinds if kind not in MODEL_KINDS]
     if unknown:

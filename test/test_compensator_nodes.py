@@ -20,9 +20,8 @@ from sensor_msgs.msg import JointState
 from param_client import parameter, ParameterClient
 from ros_harness import CONFIG, latest_values, stamp_ns
 from simulated_bags import paper_pd_run, write_run_bag
-from svm_friction_ros.compensators import (build_controller, compensator_kind, IntegralAction,
-                                           load_compensator)
-from svm_friction_ros.launch import COMPENSATORS, MODEL_KINDS
+from svm_friction_ros.compensators import (build_controller, compensator_kind, COMPENSATORS,
+                                           IntegralAction, load_compensator, MODEL_KINDS)
 from svm_friction_ros.reference import SineReference
 
 pytestmark = pytest.mark.ros      # every test here starts processes

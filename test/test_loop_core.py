@@ -14,7 +14,7 @@ import pytest
 
 from svm_friction_ros.loop_core import (DeadlineClock, held_command, LoopStatistics,
                                         MicrosecondHistogram, PacedClock, PlaybackClock,
-                                        ReceivedCommand)
+                                        ReceivedCommand, StateGate)
 
 MS = 1_000_000
 
@@ -94,6 +94,31 @@ def test_held_command_is_zero_before_any_and_after_the_watchdog_timeout():
     latest = ReceivedCommand(index=7, torque=0.25, received_ns=10 * MS)
     assert held_command(latest, 7, 60 * MS, watchdog_ns=50 * MS).silent is False   # at the edge
     assert held_command(latest, 70, 60 * MS + 1, watchdog_ns=50 * MS) == (0.0, False, True, 0)
+
+
+# --- the controller's state gate ------------------------------------------------------------
+
+def test_state_gate_answers_one_finite_sample_after_the_last_answered_one():
+    gate = StateGate(max_jump_ns=1000 * MS)
+    assert gate.refusal(5 * MS, [0.1], [0.2]) is None
+    gate.answered(5 * MS)
+    assert gate.refusal(6 * MS, [0.1], [0.2]) is None
+    assert gate.refusal(5 * MS, [0.1], [0.2])[0] == "out_of_order"      # again: not after it
+    assert gate.refusal(4 * MS, [0.1], [0.2])[0] == "out_of_order"
+    assert gate.refusal(1006 * MS, [0.1], [0.2])[0] == "stamp_jump"
+    assert gate.refusal(1005 * MS, [0.1], [0.2]) is None               # the jump limit itself
+    assert gate.refusal(6 * MS, [], [0.2]) == ("wrong_length", "0 positions and 1 velocities, "
+                                               "expected one each")
+    assert gate.refusal(6 * MS, [math.nan], [0.2])[0] == "non_finite"
+    assert gate.refusal(6 * MS, [0.1], [math.inf])[0] == "non_finite"
+
+
+def test_state_gate_forgets_so_a_restarted_plant_is_answered_from_its_first_stamp():
+    gate = StateGate(max_jump_ns=MS)
+    gate.answered(50 * MS)
+    gate.forget()
+    assert gate.refusal(0, [0.0], [0.0]) is None
+    assert set(StateGate.KINDS) == {"wrong_length", "non_finite", "out_of_order", "stamp_jump"}
 
 
 # --- statistics --------------------------------------------------------------------------------

@@ -32,8 +32,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from svm_friction_ros.files import ensure_writable
-from svm_friction_ros.loop_core import MicrosecondHistogram  # noqa: F401 (controller_node)
-from svm_friction_ros.validation import choice, positive
+from svm_friction_ros.validation import choice
 
 JOINT_NAME = "servo"
 EXECUTORS = ("events", "single_threaded")
@@ -128,7 +127,7 @@ def make_executor(kind: str):
     return SingleThreadedExecutor()
 
 
-def run_node(node_class, args=None) -> int:
+def run_node(node_class, args=None, **node_arguments) -> int:
     """
     Run a node: init → spin until SIGINT/SIGTERM or `finished` → `stop()` → clean shutdown.
 
@@ -137,13 +136,14 @@ def run_node(node_class, args=None) -> int:
     `exit_status`, `executor_kind` (see make_executor; default single_threaded) and
     `spin_once(executor)` (the plant's own turn, which runs the samples). Returns the exit
     status: 1 when the node refused to start (the reason on stderr), else its `exit_status`.
+    `node_arguments` go to the node's constructor.
 
     Spins with spin_once in a loop rather than spin(): rclpy 7.1's EventsExecutor.spin() does
     not return when the context is shut down (measured: SIGINT leaves it busy-looping), while
     spin_once raises ExternalShutdownException as it should.
     """
     stop = init_stoppable(args)
-    node = create_or_report(node_class.NAME, node_class)
+    node = create_or_report(node_class.NAME, lambda: node_class(**node_arguments))
     if node is None:
         return 1
     executor = make_executor(getattr(node, "executor_kind", "single_threaded"))
@@ -349,9 +349,6 @@ def apply_scheduling_or_warn(node, cpu: int, priority: int) -> None:
     except PermissionError:
         node.get_logger().warn(f"realtime_priority {priority}: not permitted for this user "
                                "(needs root or CAP_SYS_NICE / rtprio limits); normal scheduling")
-
-
-check_choice, check_positive = choice, positive   # controller_node's names for now
 
 
 def steady_timer(node, period: float, callback):

@@ -27,62 +27,65 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from svm_friction_ros.compensators import (build_controller, compensator_kind, IntegralAction,
-                                           load_compensator, PIDController)
+from svm_friction_ros import paper
+from svm_friction_ros.compensators import (build_controller, compensator_kind, COMPENSATORS,
+                                           IntegralAction, load_compensator, MODEL_KINDS,
+                                           PIDController)
 from svm_friction_ros.control import COMPENSATION_INPUTS, PDSVMController
-from svm_friction_ros.launch import COMPENSATORS, MODEL_KINDS
-from svm_friction_ros.loop_core import MicrosecondHistogram
-from svm_friction_ros.nodes.common import (declare_loop_parameters, describe, diagnostic_status,
-                                           joint_state, loop_publisher, loop_subscription,
-                                           publish_if_read, run_node, stamp_ns, steady_timer,
-                                           write_report)
+from svm_friction_ros.loop_core import MicrosecondHistogram, StateGate
+from svm_friction_ros.nodes.common import (check_choices, declare_loop_parameters, declare_table,
+                                           diagnostic_status, joint_state, loop_publisher,
+                                           loop_subscription, Param, publish_if_read, run_node,
+                                           stamp_ns, steady_timer, write_report)
 from svm_friction_ros.reference import SineReference, VelocityStaircase
 from svm_friction_ros.stability import sampled_loop_spectral_radius
 from svm_friction_ros.topics import COMMAND, DIAGNOSTICS, ERROR, ESTIMATE, REFERENCE, STATE
-from svm_friction_ros.validation import choice, positive
+from svm_friction_ros.validation import non_negative, positive
 
 REFERENCE_TYPES = ("sine", "staircase")
-BAD_STATE_KINDS = ("wrong_length", "non_finite", "out_of_order", "stamp_jump", "non_finite_torque")
-# name: (default, description[, (low, high)]) of every live parameter. The ranges (inclusive) are
-# the descriptors' and also refuse NaN; what they cannot say (kp > 0, a stable sampled loop) is
-# checked with the other values together in _build_settings.
-LIVE_PARAMETERS = {
-    "kp": (5.0, "proportional gain kp of (16) [N·m/rad], > 0", (0.0, 1e6)),
-    "kd": (1.0, "derivative gain kd of (16) [N·m·s/rad], > 0", (0.0, 1e6)),
-    "compensator": ("pd", "friction compensation: pd (PD alone), pid (ki, integral_limit), or "
-                          "PD + the model_path model: coulomb_viscous, stribeck, lugre_observer, "
-                          "svm"),
-    "ki": (IntegralAction.ki_for_pd(5.0, 1.0),
-           "compensator pid: integral gain [N·m/(rad·s)], > 0 (default kp²/(4·kd) of the paper's "
-           "gains: a double real pole, no overshoot from the integral)", (0.0, 1e6)),
-    "integral_limit": (1.0, "compensator pid: anti-windup clamp |ki·∫e dt| <= this [N·m], > 0 "
-                            "(default: above either system's largest friction)", (0.0, 1e6)),
-    "compensation_input": ("measured",
-                           "velocity fed to f̂: measured ẋ as in (16), or desired ẋ_d"),
-    "model_path": ("",
-                   "model file (trainer_node output) of the compensator's kind (svm: an SVR), "
-                   "loaded when set, a bad file refused also while pd or pid runs"),
-    "reference.type": ("sine",
-                       "x_d(t): sine, or a velocity staircase for friction identification"),
-    "reference.amplitude": (1.0, "sine amplitude [rad]", (-1e6, 1e6)),
-    "reference.frequency": (1.0, "sine angular frequency [rad/s], > 0", (0.0, 1e6)),
-    "reference.offset": (0.0, "sine offset / staircase start position [rad]", (-1e6, 1e6)),
-    "reference.levels": ([0.02, 0.05, 0.1, 0.2, 0.5, 1.0], "staircase plateau speeds [rad/s]"),
-    "reference.dwell": (2.0, "staircase plateau length [s], > 0", (0.0, 1e6)),
-    "reference.transition": (0.5, "staircase blend length [s], > 0", (0.0, 1e6)),
-    "torque_limit": (math.inf, "clip |u| to this [N·m], > 0 (inf: no limit)", (0.0, math.inf)),
-    "stale_state_timeout": (0.1,
-                            "report the plant as gone after this long without a state [s], > 0",
-                            (0.0, 1e6)),
-    "nominal_mass": (0.0022, "plant inertia m̂ [kg·m²] for refusing gains that make the sampled "
-                             "loop unstable, >= 0 (0: no check)", (0.0, 1e3)),
-    "sample_period": (0.001, "the plant's sample period T [s] for that check, > 0", (0.0, 0.1)),
-    "max_stamp_jump": (1.0, "ignore a state stamped more than this after the last answered one "
-                            "[s], > 0: one corrupt far-future stamp must not make every later "
-                            "state look out of order", (0.0, 1e6)),
-}
-CHOICES = {"compensator": COMPENSATORS, "compensation_input": COMPENSATION_INPUTS,
-           "reference.type": REFERENCE_TYPES}
+BAD_STATE_KINDS = StateGate.KINDS + ("non_finite_torque",)
+# Every parameter but the loop's shared ones is live. The limits (inclusive) are the descriptors'
+# and also refuse NaN; what they cannot say (kp > 0, a stable sampled loop) is checked with the
+# other values together in _build_settings.
+PARAMETERS = (
+    Param("kp", paper.KP, "proportional gain kp of (16) [N·m/rad], > 0", (0.0, 1e6), live=True),
+    Param("kd", paper.KD, "derivative gain kd of (16) [N·m·s/rad], > 0", (0.0, 1e6), live=True),
+    Param("compensator", "pd", "friction compensation: pd (PD alone), pid (ki, integral_limit), "
+          "or PD + the model_path model: coulomb_viscous, stribeck, lugre_observer, svm",
+          choices=COMPENSATORS, live=True),
+    Param("ki", IntegralAction.ki_for_pd(paper.KP, paper.KD), "compensator pid: integral gain "
+          "[N·m/(rad·s)], > 0 (default kp²/(4·kd) of the paper's gains: a double real pole, no "
+          "overshoot from the integral)", (0.0, 1e6), live=True),
+    Param("integral_limit", 1.0, "compensator pid: anti-windup clamp |ki·∫e dt| <= this [N·m], "
+          "> 0 (default: above either system's largest friction)", (0.0, 1e6), live=True),
+    Param("compensation_input", "measured", "velocity fed to f̂: measured ẋ as in (16), or "
+          "desired ẋ_d", choices=COMPENSATION_INPUTS, live=True),
+    Param("model_path", "", "model file (trainer_node output) of the compensator's kind (svm: an "
+          "SVR), loaded when set, a bad file refused also while pd or pid runs", live=True),
+    Param("reference.type", "sine", "x_d(t): sine, or a velocity staircase for friction "
+          "identification", choices=REFERENCE_TYPES, live=True),
+    Param("reference.amplitude", 1.0, "sine amplitude [rad]", (-1e6, 1e6), live=True),
+    Param("reference.frequency", 1.0, "sine angular frequency [rad/s], > 0", (0.0, 1e6),
+          live=True),
+    Param("reference.offset", 0.0, "sine offset / staircase start position [rad]", (-1e6, 1e6),
+          live=True),
+    Param("reference.levels", [0.02, 0.05, 0.1, 0.2, 0.5, 1.0], "staircase plateau speeds [rad/s]",
+          live=True),
+    Param("reference.dwell", 2.0, "staircase plateau length [s], > 0", (0.0, 1e6), live=True),
+    Param("reference.transition", 0.5, "staircase blend length [s], > 0", (0.0, 1e6), live=True),
+    Param("torque_limit", math.inf, "clip |u| to this [N·m], > 0 (inf: no limit)",
+          (0.0, math.inf), live=True),
+    Param("stale_state_timeout", 0.1, "report the plant as gone after this long without a state "
+          "[s], > 0", (0.0, 1e6), live=True),
+    Param("nominal_mass", paper.MASS["system1"], "plant inertia m̂ [kg·m²] for refusing gains "
+          "that make the sampled loop unstable, >= 0 (0: no check)", (0.0, 1e3), live=True),
+    Param("sample_period", paper.SAMPLE_PERIOD, "the plant's sample period T [s] for that check, "
+          "> 0", (0.0, 0.1), live=True),
+    Param("max_stamp_jump", 1.0, "ignore a state stamped more than this after the last answered "
+          "one [s], > 0: one corrupt far-future stamp must not make every later state look out "
+          "of order", (0.0, 1e6), live=True),
+)
+LIVE_NAMES = tuple(row.name for row in PARAMETERS)
 
 
 class LiveSettings(NamedTuple):
@@ -102,15 +105,13 @@ class ControllerNode(Node):
 
     def __init__(self):
         super().__init__(self.NAME)
-        for name, (default, text, *limits) in LIVE_PARAMETERS.items():
-            low, high = limits[0] if limits else (None, None)
-            self.declare_parameter(name, default, describe(text, low=low, high=high,
-                                                           choices=CHOICES.get(name, ())))
+        declare_table(self, PARAMETERS)
         self.options = declare_loop_parameters(self)
 
         self._model = None
         self._model_path = None
         self._settings = self._build_settings(self._live_values())
+        self._gate = StateGate(self._settings.max_jump_ns)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._command_pub = loop_publisher(self, JointState, COMMAND)
@@ -124,7 +125,6 @@ class ControllerNode(Node):
         self._error_msg = joint_state("position", "velocity")
         self._estimate_msg = joint_state("velocity", "effort")
 
-        self._last_stamp_ns: int | None = None
         self._reference_origin_ns: int | None = None    # the stamp the reference time counts from
         self._last_state_received_ns: int | None = None
         self._stale = False
@@ -139,12 +139,11 @@ class ControllerNode(Node):
     # --- parameters --------------------------------------------------------------------------
 
     def _live_values(self) -> dict:
-        return {name: self.get_parameter(name).value for name in LIVE_PARAMETERS}
+        return {name: self.get_parameter(name).value for name in LIVE_NAMES}
 
     def _build_settings(self, values: dict) -> LiveSettings:
         """Return the settings for `values`, or ValueError saying which value is wrong and why."""
-        for name, choices in CHOICES.items():
-            choice(name, values[name], choices)
+        check_choices(PARAMETERS, values)
         # both references are built, so a bad value of the inactive one is refused too
         sine = SineReference(values["reference.amplitude"], values["reference.frequency"],
                              values["reference.offset"])
@@ -195,9 +194,7 @@ class ControllerNode(Node):
         command — common in realtime on a loaded machine — would make it so.
         """
         period = positive("sample_period", period)
-        if not (math.isfinite(mass) and mass >= 0.0):
-            raise ValueError(f"nominal_mass must be a finite number >= 0; got {mass}")
-        if mass == 0.0:
+        if non_negative("nominal_mass", mass) == 0.0:
             return
         radius = sampled_loop_spectral_radius(mass, kp, kd, period)
         if radius >= 1.0:
@@ -226,7 +223,7 @@ class ControllerNode(Node):
 
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         values = self._live_values()
-        values.update({p.name: p.value for p in parameters if p.name in LIVE_PARAMETERS})
+        values.update({p.name: p.value for p in parameters if p.name in LIVE_NAMES})
         model, model_path = self._model, self._model_path
         try:
             settings = self._build_settings(values)
@@ -241,6 +238,7 @@ class ControllerNode(Node):
                                                            running.model_path):
             continue_law(running.controller, settings.controller)
         self._settings = settings
+        self._gate.max_jump_ns = settings.max_jump_ns
         changed = ", ".join(f"{p.name}={p.value}" for p in parameters)
         self.get_logger().info(f"parameters set: {changed}")
         return SetParametersResult(successful=True)
@@ -250,27 +248,16 @@ class ControllerNode(Node):
     def _on_state(self, msg: JointState) -> None:
         received_ns = time.monotonic_ns()
         stamp = stamp_ns(msg.header.stamp)
-        if len(msg.position) != 1 or len(msg.velocity) != 1:
-            return self._reject_state("wrong_length", stamp, f"{len(msg.position)} positions and "
-                                      f"{len(msg.velocity)} velocities, expected one each")
+        refusal = self._gate.refusal(stamp, msg.position, msg.velocity)
+        if refusal is not None:
+            return self._reject_state(*refusal, stamp)
         position, velocity = msg.position[0], msg.velocity[0]
-        if not (math.isfinite(position) and math.isfinite(velocity)):
-            return self._reject_state("non_finite", stamp,
-                                      f"position {position}, velocity {velocity}")
-        last = self._last_stamp_ns
-        if last is not None and stamp <= last:
-            return self._reject_state("out_of_order", stamp, f"not after the last answered state "
-                                      f"{last * 1e-9:.6f} s")
-        if last is not None and stamp - last > self._settings.max_jump_ns:
-            return self._reject_state("stamp_jump", stamp,
-                                      f"{(stamp - last) * 1e-9:.3f} s after the "
-                                      f"last answered state, more than max_stamp_jump")
         if self._reference_origin_ns is None or stamp < self._reference_origin_ns:
             self._reference_origin_ns = stamp
         out = self._settings.controller.command((stamp - self._reference_origin_ns) * 1e-9,
                                                 position, velocity)
         if not math.isfinite(out.torque):
-            return self._reject_state("non_finite_torque", stamp, f"the law gave {out.torque}")
+            return self._reject_state("non_finite_torque", f"the law gave {out.torque}", stamp)
         command = self._command_msg
         command.header.stamp = msg.header.stamp
         command.effort[0] = out.torque
@@ -280,7 +267,7 @@ class ControllerNode(Node):
         self.commands_published += 1
         self._squared_error_sum += out.position_error * out.position_error
         self._max_abs_error = max(self._max_abs_error, abs(out.position_error))
-        self._last_stamp_ns = stamp
+        self._gate.answered(stamp)
         self._last_state_received_ns = received_ns
         if self._stale:
             self._stale = False
@@ -301,7 +288,7 @@ class ControllerNode(Node):
                         velocity=out.compensation_velocity,
                         effort=out.friction_estimate)
 
-    def _reject_state(self, kind: str, stamp: int, detail: str) -> None:
+    def _reject_state(self, kind: str, detail: str, stamp: int) -> None:
         self.bad_states[kind] += 1
         self.get_logger().warn(f"state at {stamp * 1e-9:.6f} s ignored ({kind}): {detail}",
                                throttle_duration_sec=1.0)
@@ -317,7 +304,7 @@ class ControllerNode(Node):
         if self._stale or last is None or time.monotonic_ns() - last <= timeout_ns:
             return
         self._stale = True
-        self._last_stamp_ns = None
+        self._gate.forget()
         self.get_logger().error(f"no state for {timeout_ns * 1e-9:.3f} s: plant gone, "
                                 "not publishing commands")
 
@@ -365,11 +352,11 @@ def continue_law(running: PDSVMController, rebuilt: PDSVMController) -> None:
     Carry the running law's state into the controller rebuilt for a change that is no switch.
 
     The estimator object carries on (same model file, with the observer's ẑ), and so does the
-    PID's integral with the time of its last sample (``PIDController`` has no public way yet).
+    PID's integral with the time of its last sample.
     """
     rebuilt.estimator = running.estimator
     if isinstance(rebuilt, PIDController):
-        rebuilt.integral, rebuilt._t_previous = running.integral, running._t_previous
+        rebuilt.continue_from(running)
 
 
 def main(args=None) -> int:

@@ -21,43 +21,44 @@ import time
 import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.task import Future
 
+from svm_friction_ros import paper
 from svm_friction_ros.bag.joint_states import read_joint_states
 from svm_friction_ros.bag.reader import BagError, BagReader
-from svm_friction_ros.compensators import save_compensator
+from svm_friction_ros.compensators import MODEL_KINDS, save_compensator
 from svm_friction_ros.files import ensure_writable
 from svm_friction_ros.identification import (pairs_from_dynamics, pairs_from_friction,
                                              pairs_from_staircase)
-from svm_friction_ros.launch import MODEL_KINDS
-from svm_friction_ros.nodes.common import create_or_report, describe
+from svm_friction_ros.nodes.common import declare_table, Param, run_node
 from svm_friction_ros.topics import FRICTION, REFERENCE, STATE
 from svm_friction_ros.training import train
 
 SOURCES = ("friction", "dynamics", "staircase")
 KINDS = (*MODEL_KINDS, "all")
 
-# name: (default, help[, (low, high)]); the ROS parameter names, also the --dashed-names of the
-# arguments. Topic names are resolved in the node's namespace, as the loop's nodes resolve them.
-PARAMETERS = {
-    "bag": ("", "bag folder (or .mcap file) to read"),
-    "model_path": ("", "model file to write (JSON, see README); kind all: <stem>.<kind>.json "
-                       "beside it, one per kind"),
-    "report_path": ("", "training report to write (default: <model file>.report.json; kind all: "
-                        "always that, one per model)"),
-    "kind": ("svm", "what to fit and write: " + " | ".join(KINDS)),
-    "overwrite": (False, "replace an existing model or report"),
-    "source": ("friction", "where the pairs come from: " + " | ".join(SOURCES)),
-    "state_topic": (STATE, "JointState topic: measured velocity, effort = applied torque"),
-    "friction_topic": (FRICTION, "JointState topic: velocity, effort = true friction"),
-    "reference_topic": (REFERENCE, "JointState topic: velocity = reference velocity"),
-    "inertia": (0.0022, "m̂ for source=dynamics [kg m²]", (1e-6, 1e3)),
-    "sample_period": (0.001, "sample period of the log [s], for source=dynamics and the LuGre "
-                             "observer's step (the loop's T)", (1e-4, 0.1)),
-    "C": (1e5, "SVR trade-off C of (9)", (1e-6, 1e12)),
-    "epsilon": (1e-4, "SVR tube width ε of (9)", (0.0, 1e3)),
-    "bins": (0, "mean pair per velocity bin and direction (0 = off)", (0, 1_000_000)),
-    "decimate": (1, "keep every n-th pair (1 = all)", (1, 1_000_000)),
-}
+# The ROS parameter names are also the --dashed-names of the plain arguments. Topic names are
+# resolved in the node's namespace, as the loop's nodes resolve them.
+PARAMETERS = (
+    Param("bag", "", "bag folder (or .mcap file) to read"),
+    Param("model_path", "", "model file to write (JSON, see README); kind all: <stem>.<kind>.json "
+          "beside it, one per kind"),
+    Param("report_path", "", "training report to write (default: <model file>.report.json; kind "
+          "all: always that, one per model)"),
+    Param("kind", "svm", "what to fit and write", choices=KINDS),
+    Param("overwrite", False, "replace an existing model or report"),
+    Param("source", "friction", "where the pairs come from", choices=SOURCES),
+    Param("state_topic", STATE, "JointState topic: measured velocity, effort = applied torque"),
+    Param("friction_topic", FRICTION, "JointState topic: velocity, effort = true friction"),
+    Param("reference_topic", REFERENCE, "JointState topic: velocity = reference velocity"),
+    Param("inertia", paper.MASS["system1"], "m̂ for source=dynamics [kg m²]", (1e-6, 1e3)),
+    Param("sample_period", paper.SAMPLE_PERIOD, "sample period of the log [s], for "
+          "source=dynamics and the LuGre observer's step (the loop's T)", (1e-4, 0.1)),
+    Param("C", paper.C, "SVR trade-off C of (9)", (1e-6, 1e12)),
+    Param("epsilon", paper.EPSILON, "SVR tube width ε of (9)", (0.0, 1e3)),
+    Param("bins", 0, "mean pair per velocity bin and direction (0 = off)", (0, 1_000_000)),
+    Param("decimate", 1, "keep every n-th pair (1 = all)", (1, 1_000_000)),
+)
 TOPIC_PARAMETERS = ("state_topic", "friction_topic", "reference_topic")
 
 
@@ -66,29 +67,45 @@ class TrainerError(Exception):
 
 
 class TrainerNode(Node):
-    """Declares the parameters (so `--ros-args -p` and params files work) and runs one training."""
+    """
+    Declares the parameters (so `--ros-args -p` and params files work) and runs one training.
+
+    In a thread of its own, so the node's services answer meanwhile; it ends the node
+    (`finished`) with exit status 0, or 1 after one error line.
+    """
+
+    NAME = "trainer_node"
 
     def __init__(self, overrides: dict):
         # plain arguments go in as overrides, so the descriptors' ranges check them too
-        super().__init__("trainer_node", parameter_overrides=[
+        super().__init__(self.NAME, parameter_overrides=[
             Parameter(name, value=value) for name, value in overrides.items()
             if value is not None])
-        for name, (default, text, *limits) in PARAMETERS.items():
-            low, high = limits[0] if limits else (None, None)
-            self.declare_parameter(name, default, describe(text, low=low, high=high,
-                                                           integer=isinstance(default, int)
-                                                           and not isinstance(default, bool)))
-        self.settings = {name: self.get_parameter(name).value for name in PARAMETERS}
+        self.settings = declare_table(self, PARAMETERS)
         for name in TOPIC_PARAMETERS:
             self.settings[name] = self.resolve_topic_name(self.settings[name])
+        self.finished = Future()
+        self.exit_status = 130          # until the training has ended: stopped by a signal
+        threading.Thread(target=self._train, name="training", daemon=True).start()
+
+    def _train(self) -> None:
+        try:
+            self.run()
+            self.exit_status = 0
+        except (TrainerError, BagError, ValueError) as error:
+            self.get_logger().error(str(error))
+            self.exit_status = 1
+        finally:
+            self.finished.set_result(None)
+
+    def stop(self) -> None:
+        """Nothing to close: each file is written whole or not at all."""
 
     def run(self) -> None:
         s = self.settings
         bag = Path(s["bag"])
         if not s["bag"] or not s["model_path"]:
             raise TrainerError("both bag and model_path are required")
-        if s["source"] not in SOURCES:
-            raise TrainerError(f"source must be one of {', '.join(SOURCES)}; got {s['source']!r}")
         targets = self.targets()
         for paths in targets.values():
             for path in paths:
@@ -125,8 +142,6 @@ class TrainerNode(Node):
         """Return {kind: (model file, report file)} of what this run writes."""
         s = self.settings
         model_path = Path(s["model_path"])
-        if s["kind"] not in KINDS:
-            raise TrainerError(f"kind must be one of {', '.join(KINDS)}; got {s['kind']!r}")
         if s["kind"] != "all":
             return {s["kind"]: (model_path,
                                 Path(s["report_path"] or f"{model_path}.report.json"))}
@@ -193,36 +208,22 @@ class Progress:
 
 def parse_arguments(argv: list[str]) -> dict:
     parser = argparse.ArgumentParser(prog="trainer_node", description=__doc__.splitlines()[0])
-    parser.add_argument("bag", nargs="?", default=None, help=PARAMETERS["bag"][1])
-    for name, (default, text, *_) in PARAMETERS.items():
-        if name == "bag":
-            continue
-        flag = "--" + name.replace("_", "-")
-        if isinstance(default, bool):
-            parser.add_argument(flag, dest=name, action="store_const", const=True, help=text)
+    for row in PARAMETERS:
+        if row.name == "bag":
+            parser.add_argument("bag", nargs="?", default=None, help=row.description)
+        elif isinstance(row.default, bool):
+            parser.add_argument("--" + row.name.replace("_", "-"), dest=row.name,
+                                action="store_const", const=True, help=row.description)
         else:
-            parser.add_argument(flag, dest=name, type=type(default), help=text)
+            parser.add_argument("--" + row.name.replace("_", "-"), dest=row.name,
+                                type=type(row.default), help=row.description)
     return vars(parser.parse_args(argv))
 
 
 def main(args=None) -> int:
     argv = sys.argv if args is None else args
     overrides = parse_arguments(rclpy.utilities.remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
-    node = create_or_report("trainer_node", lambda: TrainerNode(overrides))
-    if node is None:
-        return 1
-    try:
-        node.run()
-        return 0
-    except (TrainerError, BagError, ValueError) as error:
-        node.get_logger().error(str(error))
-        return 1
-    except KeyboardInterrupt:
-        return 130
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node(TrainerNode, argv, overrides=overrides)
 
 
 if __name__ == "__main__":
