@@ -14,6 +14,7 @@ import numpy as np
 
 from svm_friction_ros.compensators import (CoulombViscous, DEFAULT_SAMPLE_PERIOD, LuGreObserver,
                                            MODEL_KINDS, StribeckMap)
+from svm_friction_ros.friction_model import SplineFrictionModel
 from svm_friction_ros.identification import Pairs, reduce_pairs
 from svm_friction_ros.svr import SplineSVR
 
@@ -38,7 +39,8 @@ def identify_laws(velocity, friction, sample_period: float = DEFAULT_SAMPLE_PERI
 
 def static_map(model):
     """Return f̂(v) over an array: the SVR's prediction, a law's (steady-state) map."""
-    return model.predict if isinstance(model, SplineSVR) else model.static_map
+    svr = isinstance(model, (SplineSVR, SplineFrictionModel))
+    return model.predict if svr else model.static_map
 
 
 @dataclass(frozen=True)
@@ -95,14 +97,16 @@ class TrainingReport:
 
 @dataclass(frozen=True)
 class SVRTrainingReport(TrainingReport):
-    """The SVR's report also gives its support vectors and hyperparameters."""
+    """The SVR's report also gives its support vectors, how many lie on the tube, and C, ε."""
 
-    support_vectors: int
+    support_vectors: int      # samples with a non-zero dual multiplier α* − α
+    on_tube: int              # of those, the fitted values |f − y| ≥ 0.99 ε from their sample
     C: float
     epsilon: float
 
     def _details(self) -> list[str]:
-        return [f"support vectors   {self.support_vectors} (on or outside the epsilon-tube)",
+        return [f"support vectors   {self.support_vectors} (non-zero multipliers), "
+                f"{self.on_tube} on the epsilon-tube",
                 f"C, epsilon        {self.C:g}, {self.epsilon:g}", *super()._details()]
 
 
@@ -140,7 +144,8 @@ def train(pairs: Pairs, kinds=("svm",), C: float = 1e5, epsilon: float = 1e-4, b
                             "knots": int(len(model.knots_))},
                 error_on_training_set=FitError.of(model, used),
                 error_on_all_pairs=FitError.of(model, pairs), solve_time_s=solve_time[kind],
-                support_vectors=model.n_on_tube_, C=C, epsilon=epsilon)
+                support_vectors=len(model.support_vectors_),
+                on_tube=model.n_on_tube_, C=C, epsilon=epsilon)
         else:
             model = fitted[kind]
             report = TrainingReport(kind=kind, **common, parameters=model.parameters(),

@@ -46,7 +46,8 @@ def test_trained_model_matches_the_lugre_static_friction(pd_run_bag, tmp_path):
     np.testing.assert_allclose(model.predict(v), LuGreFriction.table1().static_map(v), atol=5e-3)
     report = json.loads((tmp_path / "friction.json.report.json").read_text())
     assert report["samples_used"] == model.n_samples_ and report["solve_time_s"] > 0
-    assert report["support_vectors"] == model.n_on_tube_ < report["samples_used"] // 2
+    assert report["on_tube"] == model.n_on_tube_ < report["samples_used"] // 2
+    assert report["support_vectors"] == len(model.support_vectors_)
 
 
 def test_ros_parameters_select_the_bag_and_the_dynamics_source(pd_run_bag, tmp_path):
