@@ -10,7 +10,7 @@ Times are CLOCK_MONOTONIC, which all processes of the machine share. Each run is
 in a fresh process each: with Fast DDS's defaults and with the package's participant profile
 (config/fastdds_discovery.xml), alternating, so both see the same machine.
 
-    .venv/bin/python bench/bench_discovery.py --runs 8
+    .venv/bin/python bench/bench_discovery.py --runs 8 [--json PATH]
 """
 from __future__ import annotations
 
@@ -24,13 +24,11 @@ import subprocess
 import sys
 import time
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
-from ros_harness import CONFIG, RosGraph, RosProbe, wait_for  # noqa: E402
+from bench_common import add_json_argument, BenchRun, free_domain_id, output, Probe, wait_for
 
-from svm_friction_ros.launch import (DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,  # noqa: E402
-                                     package_config)
+from svm_friction_ros.launch import (config_file, DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,
+                                     node_executable, NodeRun, package_config, ros_environment)
 
-SYSTEM1 = CONFIG / "system1_lugre.yaml"
 OBSERVER = """
 import time, rclpy
 rclpy.init()
@@ -42,27 +40,41 @@ print(f"seen {time.monotonic():.6f}", flush=True)
 """
 
 
+def node_command(executable: str, *parameters: str) -> list[str]:
+    """Return a node's command line with system 1's parameter file and `name:=value` overrides."""
+    overrides = [arg for parameter in parameters for arg in ("-p", parameter)]
+    return [node_executable(executable), "--ros-args", "--params-file", str(config_file(1)),
+            *overrides]
+
+
 def one_run(log_dir: Path, timeout: float = 20.0) -> dict:
-    graph = RosGraph(log_dir)
-    probe = RosProbe(graph, "observer_in_test_process")
+    domain_id = free_domain_id()
+    env = ros_environment(domain_id, "localhost")
+    env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
+    probe = Probe(domain_id, "observer_in_test_process")
+    processes = []
     try:
-        observer = graph.start("python", args=["-c", OBSERVER])
-        wait_for(lambda: "ready" in observer.output(), timeout, what="observer process up")
-        graph.start("controller_node", SYSTEM1)
+        observer = NodeRun("observer", [sys.executable, "-c", OBSERVER], env, log_dir)
+        processes.append(observer)
+        wait_for(lambda: "ready" in output(observer), timeout, what="observer process up")
+        processes.append(NodeRun("controller_node", node_command("controller_node"), env, log_dir))
         started = time.monotonic()
-        plant = graph.start("plant_node", SYSTEM1, params={"clock_mode": "realtime"})
+        plant = NodeRun("plant_node", node_command("plant_node", "clock_mode:=realtime"), env,
+                        log_dir)
+        processes.append(plant)
         probe.spin_until(lambda: probe.node.count_publishers("/servo/state"), timeout,
                          "the in-process observer to see the plant", interval=0.005)
         in_process = time.monotonic() - started
-        seen = wait_for(lambda: re.search(r"seen ([0-9.]+)", observer.output()), timeout,
+        seen = wait_for(lambda: re.search(r"seen ([0-9.]+)", output(observer)), timeout,
                         what="the observer process to see the plant")
-        first = wait_for(lambda: re.search(r"first command \(for sample (\d+)\)", plant.output()),
+        first = wait_for(lambda: re.search(r"first command \(for sample (\d+)\)", output(plant)),
                          timeout, what="the plant's first command")
         return {"in_process": in_process, "process": float(seen.group(1)) - started,
                 "first_command_sample": int(first.group(1))}
     finally:
         probe.close()
-        graph.close()
+        for process in reversed(processes):
+            process.stop()
 
 
 EMPTY_PROFILE = ('<?xml version="1.0" encoding="UTF-8" ?>\n<profiles xmlns='
@@ -80,10 +92,12 @@ def run_in_child(profile: Path, logs: Path) -> dict:
 
 
 def main() -> int:
+    bench_run = BenchRun("bench_discovery")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=10, help="runs per profile, alternating")
     parser.add_argument("--logs", type=Path, default=Path("/tmp/bench_discovery"))
     parser.add_argument("--one-run", action="store_true", help=argparse.SUPPRESS)
+    add_json_argument(parser, "bench_discovery")
     args = parser.parse_args()
     args.logs.mkdir(parents=True, exist_ok=True)
     if args.one_run:
@@ -101,6 +115,7 @@ def main() -> int:
                   f"process {run['process']:.2f} s after the plant started; controller's first "
                   f"command for sample {run['first_command_sample']}", flush=True)
     print()
+    figures = {"runs_per_profile": args.runs, "profiles": {}}
     for name, results in runs.items():
         in_process = [r["in_process"] for r in results]
         process = [r["process"] for r in results]
@@ -109,10 +124,18 @@ def main() -> int:
               f"{max(in_process + process):.2f} s; {sum(t > 2.0 for t in in_process)} / "
               f"{len(results)} in-process and {sum(t > 2.0 for t in process)} / {len(results)} "
               "process observers took over 2 s")
+        figures["profiles"][name] = {
+            "runs": results, "median_in_process_s": statistics.median(in_process),
+            "median_process_s": statistics.median(process), "max_s": max(in_process + process),
+            "in_process_over_2s": sum(t > 2.0 for t in in_process),
+            "process_over_2s": sum(t > 2.0 for t in process)}
     worst = {name: max(max(r["in_process"], r["process"]) for r in results)
              for name, results in runs.items()}
-    print("worst discovery, package profile / defaults: "
-          f"×{worst['package profile'] / worst['Fast DDS defaults']:.2f}")
+    ratio = worst["package profile"] / worst["Fast DDS defaults"]
+    print(f"worst discovery, package profile / defaults: ×{ratio:.2f}")
+    figures["worst_s"] = worst
+    figures["worst_ratio_package_over_defaults"] = ratio
+    bench_run.write(args.json, figures)
     return 0
 
 

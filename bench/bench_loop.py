@@ -24,6 +24,7 @@ import sys
 import tempfile
 import time
 
+from bench_common import add_json_argument, BenchRun
 import psutil
 
 from svm_friction_ros.launch import config_file, node_executable, NodeRun, ros_environment
@@ -203,6 +204,7 @@ def print_table(results: dict, duration: float) -> None:
 
 
 def main(argv=None) -> int:
+    bench_run = BenchRun("bench_loop")
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=30.0,
                         help="realtime seconds per variant (≥ 30)")
@@ -213,7 +215,7 @@ def main(argv=None) -> int:
     parser.add_argument("--record", action="store_true", help="run the recorder node too")
     parser.add_argument("--out", type=Path,
                         help="folder for logs and reports (default: a temp dir)")
-    parser.add_argument("--json", type=Path, help="write all figures here")
+    add_json_argument(parser, "bench_loop")
     args = parser.parse_args(argv)
     names = [n for n in args.variants.split(",") if n]
     unknown = set(names) - set(VARIANTS)
@@ -245,9 +247,9 @@ def main(argv=None) -> int:
           f"{floor['max_us']:.0f} µs, {100 * floor['over_1ms_fraction']:.2f} % of wake-ups over 1 "
           "ms late")
     print(f"load average {load_before[0]:.2f} → {load_after[0]:.2f} (other work on this machine)")
-    if args.json:
-        args.json.write_text(json.dumps({"realtime": results, "paced": paced, "floor": floor,
-                                         "load": [load_before, load_after]}, indent=2))
+    bench_run.write(args.json, {"duration_s": args.duration, "record": args.record,
+                                "realtime": results, "paced": paced, "floor": floor,
+                                "load": [load_before, load_after]})
     return 0
 
 

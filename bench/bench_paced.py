@@ -34,6 +34,8 @@ Ctrl-C and on SIGTERM (and gets SIGTERM if this script dies).
     .venv/bin/python bench/bench_paced.py                   # full: 4 rounds, about 7 minutes
     .venv/bin/python bench/bench_paced.py --quick           # about 2 minutes
     .venv/bin/python bench/bench_paced.py --rounds 2 --variants rtf0,rtf0_fifo --json out/p.json
+
+The figures go to --json (default bench/results/bench_paced.json).
     .venv/bin/python bench/bench_paced.py --skip-costs      # the loop only
 """
 from __future__ import annotations
@@ -51,11 +53,9 @@ import sys
 import tempfile
 import time
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from bench_common import add_json_argument, BenchRun
 
-from svm_friction_ros.launch import (config_file, node_executable, NodeRun,  # noqa: E402
-                                     ros_environment)
+from svm_friction_ros.launch import config_file, node_executable, NodeRun, ros_environment
 
 BUDGET_US = 1000.0               # one sample at T = 1 ms
 POLL_S = 0.0001                  # the polled take's sleep between empty takes
@@ -914,7 +914,7 @@ def parse_arguments(argv=None) -> argparse.Namespace:
     parser.add_argument("--domain-id", type=int,
                         help="ROS_DOMAIN_ID (default: random in 150..230)")
     parser.add_argument("--out", type=Path, help="logs, reports and bags (default: a temp dir)")
-    parser.add_argument("--json", type=Path, help="write all figures here")
+    add_json_argument(parser, "bench_paced")
     # the child processes of this script
     parser.add_argument("--role", choices=("ping", "pong", "peer", "costs"),
                         help=argparse.SUPPRESS)
@@ -948,6 +948,7 @@ def main(argv=None) -> int:
     if args.role:
         roles = {"ping": role_ping, "pong": role_pong, "peer": role_peer, "costs": role_costs}
         return roles[args.role](args)
+    bench_run = BenchRun("bench_paced")
     for sig in (signal.SIGINT, signal.SIGTERM):    # SIGINT too where a shell set it to ignored
         signal.signal(sig, _terminate)
     domain = args.domain_id if args.domain_id is not None else random.Random().randint(150, 230)
@@ -1006,16 +1007,14 @@ def main(argv=None) -> int:
         print_costs(costs)
     print(f"\nload average {load_before[0]:.2f} → {load_after[0]:.2f}; "
           f"{time.monotonic() - started:.0f} s in all")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        model = loop_model(costs) if "hop" in costs else {}
-        args.json.write_text(json.dumps({
-            "date": time.strftime("%Y-%m-%d %H:%M"), "cpus": os.cpu_count(), "domain_id": domain,
-            "settings": {"rounds": args.rounds, "duration": args.duration,
-                         "fast_duration": args.fast_duration,
-                         "pingpong_seconds": args.pingpong_seconds, "quick": args.quick},
-            "load": [load_before, load_after], "figures": figures, "rounds": rounds,
-            "costs": costs, "loop_model": model}, indent=2, default=str))
+    model = loop_model(costs) if "hop" in costs else {}
+    bench_run.write(args.json, {
+        "domain_id": domain,
+        "settings": {"rounds": args.rounds, "duration": args.duration,
+                     "fast_duration": args.fast_duration,
+                     "pingpong_seconds": args.pingpong_seconds, "quick": args.quick},
+        "load": [load_before, load_after], "variants": figures, "rounds": rounds,
+        "costs": costs, "loop_model": model, "interrupted": interrupted})
     return 130 if interrupted else 0
 
 

@@ -3,23 +3,20 @@ Plant speed and accuracy on the paper's PD run (x_d = sin t, kp = 5, kd = 1, 1 m
 
 For both systems: µs per sample of ``ServoPlant`` (closed loop, PD law included) at three
 integrator tolerances, and the baselines measured in the same run — the solve_ivp references of
-test/plant_reference.py (Radau for LuGre, DOP853 with events for Stribeck) and, for LuGre, one
-explicit Euler step per sample. Accuracy is the largest |x − x_ref| over all samples.
+svm_friction_ros/plant_reference.py (Radau for LuGre, DOP853 with events for Stribeck) and, for
+LuGre, one explicit Euler step per sample. Accuracy is the largest |x − x_ref| over all samples.
 
-    .venv/bin/python bench/bench_plant.py [--duration 20]
+    .venv/bin/python bench/bench_plant.py [--duration 20] [--json PATH]
 """
 import argparse
-from pathlib import Path
-import sys
 import time
 
+from bench_common import add_json_argument, BenchRun
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
-import plant_reference as ref  # noqa: E402
-
-from svm_friction_ros.friction import LuGreFriction, StribeckFriction  # noqa: E402
-from svm_friction_ros.plant import DEFAULT_TOLERANCE, ServoPlant  # noqa: E402
+from svm_friction_ros import plant_reference as ref
+from svm_friction_ros.friction import LuGreFriction, StribeckFriction
+from svm_friction_ros.plant import DEFAULT_TOLERANCE, ServoPlant
 
 PERIOD = 1e-3
 
@@ -64,11 +61,13 @@ def best_of(repeats, run, *args):
 
 
 def main():
+    bench_run = BenchRun("bench_plant")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=20.0,
                         help="simulated seconds (default 20)")
     parser.add_argument("--repeats", type=int, default=3,
                         help="timing repeats of the plant (best is kept)")
+    add_json_argument(parser, "bench_plant")
     args = parser.parse_args()
     samples = round(args.duration / PERIOD)
     systems = [
@@ -82,6 +81,7 @@ def main():
     print("| system | integrator | µs / sample | × faster than reference | max abs(x − x_ref) "
           "[rad] |")
     print("|---|---|---:|---:|---:|")
+    table = []
     for name, mass, friction, reference_run, reference_name in systems:
         reference, reference_seconds = timed(reference_run)
         reference_us = reference_seconds / samples * 1e6
@@ -99,6 +99,13 @@ def main():
         for label, us, error in rows:
             accuracy = "—" if label == reference_name else f"{error:.1e}"
             print(f"| {name} | {label} | {us:.1f} | {reference_us / us:.0f} | {accuracy} |")
+            table.append({"system": name, "integrator": label, "us_per_sample": us,
+                          "times_faster_than_reference": reference_us / us,
+                          "max_abs_position_error_rad": None if label == reference_name
+                          else float(error)})
+    bench_run.write(args.json, {"duration_s": args.duration, "samples": samples,
+                                "repeats": args.repeats, "reference_rtol": ref.RTOL,
+                                "reference_atol": ref.ATOL, "rows": table})
 
 
 if __name__ == "__main__":

@@ -11,6 +11,8 @@ machine; the ratios fifo / normal are what carries over to another machine.
 
     .venv/bin/python bench/bench_player.py                       # 20 s, 2 rounds, load = CPUs
     .venv/bin/python bench/bench_player.py --duration 60 --load 0
+
+The figures go to --json (default bench/results/bench_player.json).
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ import sys
 import tempfile
 import time
 
+from bench_common import add_json_argument, BenchRun
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
@@ -70,12 +73,14 @@ def replay(bag: Path, priority: int, env: dict, folder: Path, timeout: float) ->
 
 
 def main(argv=None) -> int:
+    bench_run = BenchRun("bench_player")
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=20.0, help="seconds of bag per replay")
     parser.add_argument("--rounds", type=int, default=2, help="replays per variant, alternating")
     parser.add_argument("--load", type=int, default=os.cpu_count(),
                         help="CPU-bound competitor processes during the replays (default: one per "
                              "CPU)")
+    add_json_argument(parser, "bench_player")
     args = parser.parse_args(argv)
     out = Path(tempfile.mkdtemp(prefix="bench_player_"))
     bag = write_bag(out / "source", args.duration)
@@ -109,6 +114,10 @@ def main(argv=None) -> int:
              for key in ("lateness_p99_us", "lateness_max_us")}
     print(f"  fifo / normal           p99 ×{ratio['lateness_p99_us']:.3f}, max "
           f"×{ratio['lateness_max_us']:.3f}")
+    bench_run.write(args.json, {"duration_s": args.duration, "rounds": args.rounds,
+                                "busy_processes": args.load, "replays": results,
+                                "medians": medians,
+                                "fifo_over_normal": ratio})
     return 0
 
 

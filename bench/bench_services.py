@@ -68,6 +68,7 @@ import tempfile
 import threading
 import time
 
+from bench_common import add_json_argument, BenchRun
 import psutil
 
 from svm_friction_ros.launch import (config_file, node_executable, node_parameters, NodeRun,
@@ -839,8 +840,7 @@ def parse_arguments(argv=None) -> argparse.Namespace:
                              "ranges)")
     parser.add_argument("--out", type=Path, default=REPO / "out" / "bench_services",
                         help="node logs and reports")
-    parser.add_argument("--json", type=Path, default=REPO / "out" / "bench_services.json",
-                        help="write every figure here")
+    add_json_argument(parser, "bench_services")
     args = parser.parse_args(argv)
     names = [n for n in args.variants.split(",") if n]
     unknown = set(names) - set(VARIANTS)
@@ -857,6 +857,7 @@ def interrupt(signum, frame):
 
 
 def main(argv=None) -> int:
+    bench_run = BenchRun("bench_services")
     args = parse_arguments(argv)
     if not ROS2.exists() or not ROS2_CLI_SETUP.exists():
         raise SystemExit(f"the ros2 command line is not installed in {sys.prefix} "
@@ -951,14 +952,11 @@ def main(argv=None) -> int:
     print(f"\nload average (1 min, every 5 s) during the run: min {min(loads):.2f}, median "
           f"{statistics.median(loads):.2f}, max {max(loads):.2f}; "
           f"{time.monotonic() - started:.0f} s in all; the CPU-bound processes: {LOAD_PROCESSES}")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({
-            "arguments": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
-            "domain_id": domain_id, "cpus": psutil.cpu_count(), "load_samples": load_samples,
-            "requirement": {"p99_s": P99_LIMIT, "max_s": LATE, "cli_margin_s": CLI_MARGIN},
-            "summary": summary, "phases": phases}, indent=1, default=str) + "\n")
-        print(f"figures in {args.json}")
+    bench_run.write(args.json, {
+        "arguments": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+        "domain_id": domain_id, "load_samples": load_samples,
+        "requirement": {"p99_s": P99_LIMIT, "max_s": LATE, "cli_margin_s": CLI_MARGIN},
+        "summary": summary, "phases": phases})
     return 130 if interrupted else (1 if errors else 0)
 
 

@@ -12,6 +12,8 @@ model and of the estimator; the import time of the model's module against the es
     .venv/bin/python bench/bench_svr.py --threads       # only: the Clarabel fits' dependence on
                                                         # RAYON_NUM_THREADS = 1, 2, 4, 8
 
+The figures go to --json (default bench/results/bench_svr.json).
+
 Data: velocities uniform on [-1.2, 1.2] (seed 0), friction = Table 1 LuGre static map, the paper's
 C = 1e5, eps = 1e-4; plus a 1 kHz log-like set (v = cos t, 20 s, noise 1e-4) whose knot spacings
 go down to 1e-8.  Each sparse fit runs in a fresh process, so its peak resident memory is its own
@@ -31,13 +33,12 @@ import sys
 import time
 import tracemalloc
 
+from bench_common import add_json_argument, BenchRun
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-
-from svm_friction_ros.friction import LuGreFriction  # noqa: E402
-from svm_friction_ros.svr import spline_kernel, SplineSVR  # noqa: E402
-from svm_friction_ros.svr_reference import ReferenceSplineSVR  # noqa: E402
+from svm_friction_ros.friction import LuGreFriction
+from svm_friction_ros.svr import spline_kernel, SplineSVR
+from svm_friction_ros.svr_reference import ReferenceSplineSVR
 
 C, EPS = 1e5, 1e-4
 
@@ -220,10 +221,12 @@ def thread_counts(sizes):
           f"{'objective':>20} {'bitwise':>7} {'obj rel':>8} {'b diff':>8}")
     cases = [("sparse", None, n) for n in sizes] + [("dense", "clarabel", n)
                                                     for n in (300, 1000) if n in sizes]
+    results = []
     for solver, backend, n in cases:
         first = None
         for t in (1, 2, 4, 8):
             r = run_child("uniform", n, solver, backend, threads=t)
+            results.append({"threads": t, **r})
             if "error" in r:
                 print(f"{n:>8} {solver:<16} {t:>7} ERROR {r['error']}")
                 continue
@@ -233,9 +236,11 @@ def thread_counts(sizes):
             print(f"{n:>8} {r['solver']:<16} {t:>7} {r['time']:>7.2f} {r['cpu']:>6.2f} "
                   f"{r['objective']:>20.12f} {'yes' if same else 'NO':>7} {rel:>8.1e} "
                   f"{abs(r['intercept'] - first['intercept']):>8.1e}")
+    return results
 
 
 def main():
+    bench_run = BenchRun("bench_svr")
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--skip-largest", action="store_true", help="leave out 100,000 samples")
@@ -245,6 +250,7 @@ def main():
     ap.add_argument("--threads", action="store_true",
                     help="only the Clarabel fits' dependence on RAYON_NUM_THREADS = 1, 2, 4, 8")
     ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
+    add_json_argument(ap, "bench_svr")
     args = ap.parse_args()
     if args.child:
         kind, n, solver, backend = args.child
@@ -253,9 +259,11 @@ def main():
 
     sizes = [300, 1000] if args.quick else [300, 1000, 20_000] + ([] if args.skip_largest
                                                                   else [100_000])
+    figures = {"C": C, "epsilon": EPS, "sizes": sizes}
     if args.threads:
         print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start")
-        thread_counts(sizes)
+        figures["threads"] = thread_counts(sizes)
+        bench_run.write(args.json, figures)
         return
     print(f"spline-kernel SVR, C = {C:g}, eps = {EPS:g}, Table 1 LuGre static map; "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start")
@@ -263,6 +271,7 @@ def main():
     print(f"{'samples':>8} {'fit s':>7} {'CPU s':>6} {'iter':>5} {'status':>8} {'objective':>16} "
           f"{'gap rel':>8} {'peak RSS MB':>11} {'MB/1k':>6} {'tracemalloc MB':>14}")
     sparse = {}
+    figures["sparse_primal_clarabel"] = sparse
     for n in sizes:
         r = run_child("uniform", n, trace=args.tracemalloc)
         sparse[n] = r
@@ -276,6 +285,7 @@ def main():
               f"{r['tracemalloc_peak_mb']:>14.1f}")
     if not args.quick:
         r = run_child("log", 20_000)
+        figures["log_like_20000"] = r
         if "error" not in r:
             print(f"  1 kHz log-like 20,000 (cos t, knot spacing down to 1e-8): {r['time']:.2f} s "
                   f"({r['cpu']:.2f} s CPU), "
@@ -284,6 +294,7 @@ def main():
     print("\n## References on the same data: dense dual (11) with OSQP, scikit-learn libsvm")
     print(f"{'samples':>8} {'method':<40} {'time s':>8} {'objective':>16} {'rel. to sparse':>14} "
           f"{'sparse/this time':>16}")
+    figures["references"] = []
     for n in (300, 1000):
         base = sparse.get(n)
         if not base or "error" in base:
@@ -310,17 +321,26 @@ def main():
         for name, t, obj in rows:
             print(f"{n:>8} {name:<40} {t:>8.3f} {obj:>16.6f} {(obj - ref) / ref:>14.1e} "
                   f"{base['time'] / t:>16.3f}")
+            figures["references"].append({
+                "samples": n, "method": name, "time_s": t, "objective": obj,
+                "relative_to_sparse": (obj - ref) / ref,
+                "sparse_time_over_this": base["time"] / t})
     if not args.quick:
         v, y = dataset("uniform", 20_000)
         u = unwhitened_clarabel(v, y)
+        figures["unwhitened_clarabel_20000"] = u
         print(f"   20000 un-whitened Clarabel: {u['status']} after {u['time']:.2f} s")
 
     print("\n## predict_one latency (µs per call, timer overhead shown separately)")
+    figures["predict_one_us"] = []
     for n in (300, sizes[-1]):
         v, y = dataset("uniform", n)
         m = SplineSVR(C=C, epsilon=EPS).fit(v, y)
         for name, predictor in (("SplineFrictionModel", m.model_), ("SplineSVR", m)):
             (p50, p99), (o50, o99) = latency(predictor)
+            figures["predict_one_us"].append({
+                "predictor": name, "samples": n, "knots": len(m.knots_), "p50": p50, "p99": p99,
+                "timer_alone_p50": o50, "timer_alone_p99": o99})
             print(f"  {name:<19} of {n:>6} samples ({len(m.knots_):>6} knots): p50 {p50:.2f}  "
                   f"p99 {p99:.2f}   (timer alone p50 {o50:.2f} p99 {o99:.2f})")
 
@@ -331,6 +351,10 @@ def main():
     print(f"  numpy alone {1e3 * numpy_s:.0f}; svm_friction_ros.friction_model "
           f"{1e3 * model_s:.0f} (loads {model_loads}); svm_friction_ros.svr {1e3 * svr_s:.0f} "
           f"(loads {svr_loads}); svr / model {svr_s / model_s:.1f}x")
+    figures["import_ms"] = {"numpy": 1e3 * numpy_s, "friction_model": 1e3 * model_s,
+                            "friction_model_loads": model_loads, "svr": 1e3 * svr_s,
+                            "svr_loads": svr_loads, "svr_over_model": svr_s / model_s}
+    bench_run.write(args.json, figures)
 
 
 if __name__ == "__main__":

@@ -26,13 +26,11 @@ import sys
 import threading
 import time
 
+from bench_common import add_json_argument, BenchRun, REPO
 import psutil
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from svm_friction_ros.launch import (CLOCK_MODES, config_file, node_executable,  # noqa: E402
-                                     NodeRun, ros_environment)
+from svm_friction_ros.launch import (CLOCK_MODES, config_file, node_executable, NodeRun,
+                                     ros_environment)
 
 PLANT_KEYS = ("achieved_rate_hz", "period_jitter_p99_us", "period_max_us", "round_trip_p50_us",
               "round_trip_p99_us", "fresh_command_fraction", "watchdog_samples", "published")
@@ -137,6 +135,7 @@ def recorded_counts(bag: Path) -> dict:
 
 
 def main(argv=None) -> int:
+    bench_run = BenchRun("soak")
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=float, default=10.0,
                         help="sample time to run (default 10)")
@@ -147,6 +146,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "out" / "soak")
     parser.add_argument("--domain-id", type=int, default=None,
                         help="default: a random one in 150..230")
+    add_json_argument(parser, "soak")
     args = parser.parse_args(argv)
 
     out = args.out.resolve()
@@ -288,6 +288,8 @@ def main(argv=None) -> int:
                "rss_growth_percent": {n: growth(s) for n, s in rss.items()},
                "load_start": load_start, "load_end": load_end}
     (out / "soak_summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    bench_run.write(args.json, {"minutes": args.minutes, "clock_mode": args.clock_mode,
+                                "system": args.system, **summary})
     ok = (not died and lost_total == 0 and bag_figures["gap_free"]
           and bag_figures["first_sample"] == 0)
     print("PASS: nothing lost" if ok else "FAIL: messages lost or a process died")

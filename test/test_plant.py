@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-import plant_reference as ref
+from svm_friction_ros import plant_reference as ref
 from svm_friction_ros.friction import friction_from_parameters, LuGreFriction, StribeckFriction
 from svm_friction_ros.plant import HardwareOptions, MAX_STEPS_PER_SAMPLE, PlantTripped, ServoPlant
 

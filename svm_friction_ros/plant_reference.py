@@ -4,7 +4,8 @@ Independent references for the plant.
 The paper's equations written out again and integrated by ``scipy.integrate.solve_ivp`` at tight
 tolerances, sample by sample with the torque held.
 
-Shared by ``test_plant.py`` and ``bench/bench_plant.py``; nothing here uses the package's code.
+Shared by ``test/test_plant.py`` and ``bench/bench_plant.py``; nothing here uses the rest of
+the package.
 """
 import math
 
