@@ -80,18 +80,23 @@ def main(argv=None) -> int:
     parser.add_argument("--load", type=int, default=os.cpu_count(),
                         help="CPU-bound competitor processes during the replays (default: one per "
                              "CPU)")
+    parser.add_argument("--variants", default=",".join(VARIANTS),
+                        help=f"comma list of {', '.join(VARIANTS)} (default both)")
     add_json_argument(parser, "bench_player")
     args = parser.parse_args(argv)
+    variants = {name: VARIANTS[name] for name in args.variants.split(",") if name}
+    if not variants or set(args.variants.split(",")) - set(VARIANTS):
+        parser.error(f"--variants: a comma list of {', '.join(VARIANTS)}")
     out = Path(tempfile.mkdtemp(prefix="bench_player_"))
     bag = write_bag(out / "source", args.duration)
     env = ros_environment(random.randint(1, 100), "localhost")
     print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; {args.load} busy "
           f"processes during the replays; logs in {out}")
     competitors = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(args.load)]
-    results = {name: [] for name in VARIANTS}
+    results = {name: [] for name in variants}
     try:
         for round_ in range(args.rounds):
-            for name, priority in VARIANTS.items():
+            for name, priority in variants.items():
                 figures = replay(bag, priority, env, out / f"{name}_{round_}",
                                  args.duration * 3 + 60)
                 results[name].append(figures)
@@ -109,11 +114,13 @@ def main(argv=None) -> int:
     for name, m in medians.items():
         print(f"  {name:22s} {m['lateness_p50_us']:8.0f}  {m['lateness_p99_us']:8.0f}  "
               f"{m['lateness_max_us']:8.0f}")
-    ratio = {key: medians["fifo"][key] / medians["normal"][key] if medians["normal"][key]
-             else float("nan")
-             for key in ("lateness_p99_us", "lateness_max_us")}
-    print(f"  fifo / normal           p99 ×{ratio['lateness_p99_us']:.3f}, max "
-          f"×{ratio['lateness_max_us']:.3f}")
+    ratio = {}
+    if len(medians) == 2:
+        ratio = {key: medians["fifo"][key] / medians["normal"][key] if medians["normal"][key]
+                 else float("nan")
+                 for key in ("lateness_p99_us", "lateness_max_us")}
+        print(f"  fifo / normal           p99 ×{ratio['lateness_p99_us']:.3f}, max "
+              f"×{ratio['lateness_max_us']:.3f}")
     bench_run.write(args.json, {"duration_s": args.duration, "rounds": args.rounds,
                                 "busy_processes": args.load, "replays": results,
                                 "medians": medians,
