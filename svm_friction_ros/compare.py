@@ -33,8 +33,8 @@ import numpy as np
 from . import launch
 from .bag.reader import BagError
 from .bag_report import trajectory_from_bag
-from .compensators import (build_controller, IntegralAction, load_compensator, NoCompensation,
-                           save_compensator)
+from .compensators import (build_controller, IntegralAction, load_compensator, MODEL_KINDS,
+                           NoCompensation, save_compensator)
 from .identification import Pairs, pairs_from_dynamics, pairs_from_friction
 from .metrics import compute_metrics, DEFAULT_WINDOW
 from .plant import HardwareOptions, ServoPlant
@@ -60,6 +60,7 @@ POSITION_NOISE = 0.5 * ENCODER_RESOLUTION
 DEFAULT_SEED = 1
 HARDWARE = ("off", "on")
 PLACES = ("offline", "ros")
+RECORDING_ATTEMPTS = 3
 
 
 def hardware_options(setting: str, seed: int = DEFAULT_SEED) -> HardwareOptions:
@@ -142,49 +143,60 @@ def run(system: str, compensator, duration: float,
                               "kd": PAPER_KD, "hardware": str(hardware)})
 
 
-def ros_parameters(name: str, model_path: Path, hardware: HardwareOptions) -> list[str]:
-    """Return the main command's ``--param`` values that make the ROS loop this configuration."""
-    params = [f"controller_node:compensator:={name}"]
-    if name == "pid":
+def ros_arguments(name: str, model_path: Path, hardware: HardwareOptions) -> list[str]:
+    """Return the main command's options that make the ROS loop this configuration."""
+    arguments = ["--compensator", name]
+    params = []
+    if name in MODEL_KINDS:
+        arguments += ["--model", str(model_path)]
+    elif name == "pid":
         law = load_compensator(model_path)
         params += [f"controller_node:ki:={law.ki!r}",
                    f"controller_node:integral_limit:={law.integral_limit!r}"]
-    elif name != "pd":
-        params.append(f"controller_node:model_path:={model_path.resolve()}")
     for field in ("encoder_resolution", "position_noise", "velocity_noise"):
         params.append(f"plant_node:hardware.{field}:={getattr(hardware, field)!r}")
     params += [f"plant_node:hardware.velocity_from_encoder:="
                f"{str(hardware.velocity_from_encoder).lower()}",
                f"plant_node:hardware.seed:={hardware.seed}"]
-    return [item for param in params for item in ("--param", param)]
+    return arguments + [item for param in params for item in ("--param", param)]
 
 
 def run_ros(system: str, name: str, model_path: Path, hardware: HardwareOptions,
-            duration: float, out: Path, domain_id: int) -> Trajectory:
+            duration: float, out: Path, domain_id: int, progress=lambda text: None) -> Trajectory:
     """
     Return the same run in the paced ROS loop, read back from its bag.
 
     The main command's graph (``launch.run``) with the recorder, as fast as it goes; its bag has
-    the state after the last sample too, which the offline run does not, so it is cut there.
+    the state after the last sample too, which the offline run does not, so it is cut there. A
+    bag that misses a sample on some topic (a recorder descheduled for longer than the
+    publishers' history, seen on a loaded machine) is recorded again: the paced loop gives the
+    same trajectory every time, so only the recording is repeated.
     """
-    if (out / "bag").exists():
-        shutil.rmtree(out / "bag")
     arguments = ["--system", system.removeprefix("system"), "--duration", repr(duration),
                  "--record", "--real-time-factor", "0", "--out", str(out),
-                 "--domain-id", str(domain_id), *ros_parameters(name, model_path, hardware)]
-    summary = launch.run(launch.parse_arguments(arguments))
+                 "--domain-id", str(domain_id), *ros_arguments(name, model_path, hardware)]
     samples = round(duration / SAMPLE_PERIOD)
-    if summary.get("plant_node", {}).get("samples_integrated", 0) < samples:
-        raise ComparisonError(f"{system} {name} in the ROS loop: the plant did not run its "
-                              f"{samples} samples; see the logs in {out}")
-    try:
-        trajectory = trajectory_from_bag(out / "bag")
-    except (BagError, ValueError) as error:
-        raise ComparisonError(f"{system} {name} in the ROS loop: {error}") from None
-    if len(trajectory) < samples:
-        raise ComparisonError(f"{out / 'bag'}: {len(trajectory)} complete samples of {samples}")
-    return Trajectory(*(getattr(trajectory, n)[:samples] for n in Trajectory.array_names()),
-                      metadata=trajectory.metadata)
+    for attempt in range(1, RECORDING_ATTEMPTS + 1):
+        if (out / "bag").exists():
+            shutil.rmtree(out / "bag")
+        summary = launch.run(launch.parse_arguments(arguments))
+        if summary.get("plant_node", {}).get("samples_integrated", 0) < samples:
+            raise ComparisonError(f"{system} {name} in the ROS loop: the plant did not run its "
+                                  f"{samples} samples; see the logs in {out}")
+        try:
+            trajectory = trajectory_from_bag(out / "bag")
+        except (BagError, ValueError) as error:
+            raise ComparisonError(f"{system} {name} in the ROS loop: {error}") from None
+        complete = np.array_equal(np.round(trajectory.t[:samples] / SAMPLE_PERIOD),
+                                  np.arange(samples))
+        if complete:
+            return Trajectory(*(getattr(trajectory, n)[:samples]
+                                for n in Trajectory.array_names()),
+                              metadata={**trajectory.metadata, "recording_attempts": attempt})
+        progress(f"{out / 'bag'}: a sample missing on some topic ({len(trajectory)} complete of "
+                 f"{samples + 1}), attempt {attempt} of {RECORDING_ATTEMPTS}")
+    raise ComparisonError(f"{out / 'bag'}: samples missing in {RECORDING_ATTEMPTS} recordings; "
+                          "see the recorder's log there")
 
 
 def _row(trajectory: Trajectory, key: tuple, window) -> list:
@@ -240,7 +252,7 @@ def compare(out: Path, duration: float = 20.0, window=DEFAULT_WINDOW, places=("o
                         trajectory = run_ros(system, name, result.model_paths[setting, name],
                                              options, duration,
                                              out / "ros" / f"hardware_{setting}"
-                                             / f"{system}_{name}", domain_id)
+                                             / f"{system}_{name}", domain_id, progress)
                     result.trajectories[setting, where, system, name] = trajectory
                     result.rows.append(_row(trajectory, (system, name, where, setting),
                                             window))
@@ -261,9 +273,10 @@ def caption(window=DEFAULT_WINDOW) -> str:
             f"position noise σ = {POSITION_NOISE / ENCODER_RESOLUTION:g} count.")
 
 
-def _table(titles, lines) -> list[str]:
+def _table(titles, lines, text_columns: int = 2) -> list[str]:
     return ["| " + " | ".join(t.replace("|", "\\|") for t in titles) + " |",
-            "|" + "|".join(["---", "---"] + ["---:"] * (len(titles) - 2)) + "|",
+            "|" + "|".join(["---"] * text_columns + ["---:"] * (len(titles) - text_columns))
+            + "|",
             *("| " + " | ".join(cells) + " |" for cells in lines)]
 
 
@@ -274,7 +287,7 @@ def markdown(rows, window=DEFAULT_WINDOW) -> str:
         values = astuple(row)
         lines.append([values[0], LABELS.get(values[1], values[1]), *values[2:TEXT_FIELDS]]
                      + [f"{v:.4g}" for v in values[TEXT_FIELDS:]])
-    return "\n".join([caption(window), "", *_table(TITLES, lines)]) + "\n"
+    return "\n".join([caption(window), "", *_table(TITLES, lines, TEXT_FIELDS)]) + "\n"
 
 
 def headline(rows, window=DEFAULT_WINDOW) -> str:
@@ -445,15 +458,17 @@ def main(argv=None) -> int:
                          tuple(dict.fromkeys(args.systems)),
                          tuple(dict.fromkeys(args.compensators)),
                          progress=lambda text: print(f"== {text}", flush=True))
-    except ComparisonError as error:
+        paths = write_outputs(result, args.out, window)
+    except (ComparisonError, OSError) as error:
         print(f"compare_compensators: {error}", file=sys.stderr)
         return 1
-    paths = write_outputs(result, args.out, window)
     print(headline(result.rows, window))
     pairs = ", ".join(f"{count} (hardware {setting})"
                       for setting, count in result.identification_pairs.items())
-    print(f"identified on {pairs} pairs; wrote {len(paths)} files to {args.out} in "
-          f"{time.perf_counter() - started:.1f} s")
+    again = sum(t.metadata.get("recording_attempts", 1) > 1
+                for t in result.trajectories.values())
+    print(f"identified on {pairs} pairs; {again} ROS run(s) recorded again after a lost sample; "
+          f"wrote {len(paths)} files to {args.out} in {time.perf_counter() - started:.1f} s")
     return 0
 
 
