@@ -177,6 +177,10 @@ class RecorderNode(Node):
 
         A write that fails (disk full, bag folder gone) ends the recording: said once, then
         `stop` closes what can be closed.
+
+        Taken with `take_message`, not served one callback each: 26 µs of CPU a message against
+        107 µs for `raw=True` callbacks on the SingleThreadedExecutor (docs/performance.md,
+        `bench/bench_recorder.py --intake`).
         """
         try:
             self._take_queued()
