@@ -24,9 +24,9 @@ import sys
 import tempfile
 import time
 
-from bench_common import add_json_argument, BenchRun
 import psutil
 
+from bench_common import add_json_argument, BenchRun
 from svm_friction_ros.launch import config_file, node_executable, NodeRun, ros_environment
 
 # the naive baseline's QoS: best effort, depth 1, on the state and the command (rclpy's overrides)

@@ -54,7 +54,6 @@ import tempfile
 import time
 
 from bench_common import add_json_argument, BenchRun
-
 from svm_friction_ros.launch import config_file, node_executable, NodeRun, ros_environment
 
 BUDGET_US = 1000.0               # one sample at T = 1 ms

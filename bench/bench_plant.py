@@ -11,9 +11,9 @@ LuGre, one explicit Euler step per sample. Accuracy is the largest |x − x_ref|
 import argparse
 import time
 
-from bench_common import add_json_argument, BenchRun
 import numpy as np
 
+from bench_common import add_json_argument, BenchRun
 from svm_friction_ros import plant_reference as ref
 from svm_friction_ros.friction import LuGreFriction, StribeckFriction
 from svm_friction_ros.plant import DEFAULT_TOLERANCE, ServoPlant

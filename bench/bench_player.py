@@ -27,10 +27,10 @@ import sys
 import tempfile
 import time
 
-from bench_common import add_json_argument, BenchRun
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
+from bench_common import add_json_argument, BenchRun
 from svm_friction_ros.bag import BagWriter
 from svm_friction_ros.bag.metadata import qos_profile_record
 from svm_friction_ros.launch import node_executable, NodeRun, ros_environment

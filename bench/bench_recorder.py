@@ -37,9 +37,9 @@ import sys
 import tempfile
 import time
 
-from bench_common import add_json_argument, BenchRun
 import psutil
 
+from bench_common import add_json_argument, BenchRun
 from svm_friction_ros.bag import BagReader
 
 BIN = Path(sys.executable).parent

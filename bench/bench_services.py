@@ -68,9 +68,9 @@ import tempfile
 import threading
 import time
 
-from bench_common import add_json_argument, BenchRun
 import psutil
 
+from bench_common import add_json_argument, BenchRun
 from svm_friction_ros.launch import (config_file, node_executable, node_parameters, NodeRun,
                                      ros_environment, sourced_environment)
 

@@ -33,9 +33,9 @@ import sys
 import time
 import tracemalloc
 
-from bench_common import add_json_argument, BenchRun
 import numpy as np
 
+from bench_common import add_json_argument, BenchRun
 from svm_friction_ros.friction import LuGreFriction
 from svm_friction_ros.svr import spline_kernel, SplineSVR
 from svm_friction_ros.svr_reference import ReferenceSplineSVR

@@ -26,9 +26,9 @@ import sys
 import threading
 import time
 
-from bench_common import add_json_argument, BenchRun, REPO
 import psutil
 
+from bench_common import add_json_argument, BenchRun, REPO
 from svm_friction_ros.launch import (CLOCK_MODES, config_file, node_executable, NodeRun,
                                      ros_environment)
 
