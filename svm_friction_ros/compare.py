@@ -3,7 +3,7 @@ PD + SVM against the compensators an engineer would try first, on the paper's sy
 
 Every compensator runs on system 1 and, with the system 1 model unchanged, on system 2 (the
 paper's set-up: x_d = sin t from rest, kp = 5, kd = 1, 1 ms samples), with the plant's hardware
-options off (ideal sensors) and on (``HARDWARE_ON``: a 16-bit encoder, velocity from its
+options off (ideal sensors) and on (``hardware_options("on")``: a 16-bit encoder, velocity from its
 differenced counts, seeded noise), offline and in the paced ROS loop (plant_node, controller_node
 and recorder_node as processes, as fast as they go; the bag read back). Per hardware setting every
 law is identified from the same pairs of one PD run of system 1:
