@@ -9,7 +9,7 @@ ROS2_CLI_INSTALLER ?= $(firstword $(wildcard ../shared/ros2-cli/install.sh /work
                         ../shared/ros2-cli/install.sh)
 ROS2_CLI := $(VENV)/opt/ros2-cli/.installed
 
-.PHONY: setup demo reproduce compare test bench clean
+.PHONY: setup demo reproduce compare test test-unit bench clean
 setup: $(STAMP) $(ROS2_CLI)
 
 $(STAMP): requirements.txt setup.py package.xml
@@ -33,6 +33,10 @@ compare: setup
 
 test: setup
 	$(PY) -m pytest
+
+# the tests that start no process (pytest.ini's `ros` marker): a few minutes
+test-unit: setup
+	$(PY) -m pytest -m "not ros"
 
 clean:
 	rm -rf $(VENV) out build install log

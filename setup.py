@@ -35,7 +35,7 @@ setup(
             "trainer_node = svm_friction_ros.nodes.trainer_node:main",
             # project commands
             "bag_repair = svm_friction_ros.bag.repair:main",
-            "svm_friction_demo = svm_friction_ros.launch:main",
+            "servo_loop = svm_friction_ros.servo_loop:main",
             "svm_friction_pipeline = svm_friction_ros.pipeline:main",
             "bag_report = svm_friction_ros.bag_report:main",
             "reproduce_paper = svm_friction_ros.reproduce:main",

@@ -114,19 +114,8 @@ def free_domain_id() -> int:
     return random.Random(os.getpid() * 7919 + time.monotonic_ns()).randint(1, 100)
 
 
-def wait_for(condition, timeout: float, interval: float = 0.02, what: str = "condition"):
-    """Poll `condition()` until it returns a truthy value or the deadline passes."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(interval)
-    raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {what}")
-
-
 def output(run) -> str:
-    """Return what a `launch.NodeRun` process has written to its log so far."""
+    """Return what a `processes.NodeRun` process has written to its log so far."""
     return run.log_path.read_text(errors="replace")
 
 

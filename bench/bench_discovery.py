@@ -24,9 +24,10 @@ import subprocess
 import sys
 import time
 
-from bench_common import add_json_argument, BenchRun, free_domain_id, output, Probe, wait_for
-from svm_friction_ros.launch import (config_file, DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,
-                                     node_executable, NodeRun, package_config, ros_environment)
+from bench_common import add_json_argument, BenchRun, free_domain_id, output, Probe
+from svm_friction_ros.processes import (config_file, DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,
+                                        node_executable, NodeRun, package_config, ros_environment,
+                                        wait_for)
 
 OBSERVER = """
 import time, rclpy

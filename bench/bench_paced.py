@@ -28,7 +28,7 @@ Three parts, in one invocation, so that every figure sees the same machine:
 
 Every process runs on a ROS_DOMAIN_ID of its own (random in 150..230, outside the tests'
 1..149), discovery limited to this host, with the package's Fast DDS profile
-(svm_friction_ros.launch.ros_environment). Every process started here is stopped on exit, on
+(svm_friction_ros.processes.ros_environment). Every process started here is stopped on exit, on
 Ctrl-C and on SIGTERM (and gets SIGTERM if this script dies).
 
     .venv/bin/python bench/bench_paced.py                   # full: 4 rounds, about 7 minutes
@@ -54,7 +54,7 @@ import tempfile
 import time
 
 from bench_common import add_json_argument, BenchRun
-from svm_friction_ros.launch import config_file, node_executable, NodeRun, ros_environment
+from svm_friction_ros.processes import config_file, node_executable, NodeRun, ros_environment
 
 BUDGET_US = 1000.0               # one sample at T = 1 ms
 POLL_S = 0.0001                  # the polled take's sleep between empty takes

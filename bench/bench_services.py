@@ -16,7 +16,7 @@ every figure is compared with the idle baseline of the same run and the same loa
   realtime_fifo  (not by default) realtime at SCHED_FIFO 50, as the main command runs it
 
 The nodes are the console scripts with `--ros-args --params-file config/system1_lugre.yaml` and
-the main command's overrides (`svm_friction_ros.launch.node_parameters`), on a domain of their
+the main command's overrides (`svm_friction_ros.servo_loop.node_parameters`), on a domain of their
 own with LOCALHOST discovery. In each round every variant's nodes are started and measured
 unloaded and loaded (two `python -c "while True: pass"` processes, started for that phase and
 killed after it; which comes first alternates); a node that exits ends its phase there (the
@@ -71,8 +71,9 @@ import time
 import psutil
 
 from bench_common import add_json_argument, BenchRun
-from svm_friction_ros.launch import (config_file, node_executable, node_parameters, NodeRun,
-                                     ros_environment, sourced_environment)
+from svm_friction_ros.processes import (config_file, node_executable, NodeRun, ros_environment,
+                                        sourced_environment)
+from svm_friction_ros.servo_loop import node_parameters
 
 REPO = Path(__file__).resolve().parent.parent
 ROS2 = Path(sys.prefix) / "bin" / "ros2"
@@ -439,7 +440,7 @@ class Bench:
 # --- one variant --------------------------------------------------------------------------------
 
 def node_command(variant: str, node: str, report: Path) -> list[str]:
-    """Return what the main command would start (launch.node_parameters), runs without an end."""
+    """Return what servo_loop would start (servo_loop.node_parameters), runs without an end."""
     _, clock_mode, factor, priority, _ = VARIANTS[variant]
     args = Namespace(clock_mode=clock_mode, real_time_factor=factor, realtime_priority=priority,
                      duration=0.0, record=False, model=None, compensation_input=None, param=[])

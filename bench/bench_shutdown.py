@@ -20,9 +20,10 @@ import statistics
 import sys
 import time
 
-from bench_common import add_json_argument, BenchRun, free_domain_id, Probe, wait_for
-from svm_friction_ros.launch import (config_file, DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,
-                                     node_executable, NodeRun, package_config, ros_environment)
+from bench_common import add_json_argument, BenchRun, free_domain_id, Probe
+from svm_friction_ros.processes import (config_file, DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,
+                                        node_executable, NodeRun, package_config, ros_environment,
+                                        wait_for)
 
 NODES = ("plant_node", "controller_node")
 

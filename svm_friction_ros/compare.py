@@ -30,7 +30,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 import numpy as np
 
-from . import launch
+from . import servo_loop
 from .bag.reader import BagError
 from .bag_report import trajectory_from_bag
 from .compensators import (build_controller, IntegralAction, load_compensator, MODEL_KINDS,
@@ -166,7 +166,7 @@ def run_ros(system: str, name: str, model_path: Path, hardware: HardwareOptions,
     """
     Return the same run in the paced ROS loop, read back from its bag.
 
-    The main command's graph (``launch.run``) with the recorder, as fast as it goes; its bag has
+    The graph of ``servo_loop.run`` with the recorder, as fast as it goes; its bag has
     the state after the last sample too, which the offline run does not, so it is cut there. A
     bag that misses a sample on some topic (a recorder descheduled for longer than the
     publishers' history, seen on a loaded machine) is recorded again: the paced loop gives the
@@ -179,7 +179,7 @@ def run_ros(system: str, name: str, model_path: Path, hardware: HardwareOptions,
     for attempt in range(1, RECORDING_ATTEMPTS + 1):
         if (out / "bag").exists():
             shutil.rmtree(out / "bag")
-        summary = launch.run(launch.parse_arguments(arguments))
+        summary = servo_loop.run(servo_loop.parse_arguments(arguments))
         if summary.get("plant_node", {}).get("samples_integrated", 0) < samples:
             raise ComparisonError(f"{system} {name} in the ROS loop: the plant did not run its "
                                   f"{samples} samples; see the logs in {out}")

@@ -18,8 +18,9 @@ import shutil
 import subprocess
 import sys
 
-from . import launch
+from . import processes, servo_loop
 from .bag_report import write_report
+from .loop_core import CLOCK_MODES
 from .metrics import read_metrics_csv
 
 RUNS = (("system1_pd", 1, False), ("system1_pd_svm", 1, True),
@@ -29,7 +30,7 @@ RUNS = (("system1_pd", 1, False), ("system1_pd_svm", 1, True),
 def parse_arguments(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per run")
-    parser.add_argument("--clock-mode", choices=launch.CLOCK_MODES, default="paced",
+    parser.add_argument("--clock-mode", choices=CLOCK_MODES, default="paced",
                         help="paced: every command fresh (deterministic); realtime: wall clock")
     parser.add_argument("--real-time-factor", type=float, default=1.0,
                         help="paced: sample time per wall time, at most (0: as fast as possible)")
@@ -60,8 +61,8 @@ def record_run(name: str, system: int, model: Path | None, args) -> dict:
         launch_args += ["--model", str(model)]
     print(f"\n== {name}: system {system}, {'PD + SVM' if model else 'PD'}, {args.duration:g} s "
           f"{args.clock_mode}", flush=True)
-    summary = launch.run(launch.parse_arguments(launch_args))
-    launch.print_summary(summary)
+    summary = servo_loop.run(servo_loop.parse_arguments(launch_args))
+    servo_loop.print_summary(summary)
     if not summary.get("plant_node", {}).get("samples_integrated"):
         raise SystemExit(f"{name}: the loop did not run; see the logs in {run_dir}")
     if not (run_dir / "bag" / "metadata.yaml").exists():
@@ -71,7 +72,7 @@ def record_run(name: str, system: int, model: Path | None, args) -> dict:
 
 def train(bag: Path, model: Path, args) -> None:
     print(f"\n== training the SVR on {bag}", flush=True)
-    command = [launch.node_executable("trainer_node"), str(bag), "--model-path", str(model),
+    command = [processes.node_executable("trainer_node"), str(bag), "--model-path", str(model),
                "--bins", str(args.bins)]
     if args.overwrite:
         command.append("--overwrite")

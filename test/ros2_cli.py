@@ -39,9 +39,8 @@ import time
 import pytest
 import yaml
 
-from ros_harness import (BIN, free_domain_id, isolated_ros_env, NodeProcess, REPO, RosGraph,
-                         wait_for)
-from svm_friction_ros.launch import FASTDDS_PROFILE_VARIABLE, sourced_environment
+from ros_harness import BIN, free_domain_id, isolated_ros_env, NodeProcess, REPO, RosGraph
+from svm_friction_ros.processes import FASTDDS_PROFILE_VARIABLE, sourced_environment, wait_for
 
 PACKAGE = "svm_friction_ros"
 ROS2 = BIN / "ros2"

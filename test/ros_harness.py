@@ -15,7 +15,7 @@ import subprocess
 import sys
 import time
 
-from svm_friction_ros.launch import ros_environment
+from svm_friction_ros.processes import ros_environment
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
@@ -68,17 +68,6 @@ def latest_values(diagnostics, prefix: str) -> dict | None:
     """Return the key/values of that status, or None before it was received."""
     status = latest_status(diagnostics, prefix)
     return status[2] if status else None
-
-
-def wait_for(condition, timeout: float, interval: float = 0.02, what: str = "condition"):
-    """Poll `condition()` until it returns a truthy value or the deadline passes."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(interval)
-    raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {what}")
 
 
 class NodeProcess:

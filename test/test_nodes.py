@@ -15,11 +15,11 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 import yaml
 
-from ros_harness import CONFIG, latest_status, latest_values, stamp_ns, wait_for
+from ros_harness import CONFIG, latest_status, latest_values, stamp_ns
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import friction_from_parameters
-from svm_friction_ros.launch import node_section
 from svm_friction_ros.plant import ServoPlant
+from svm_friction_ros.processes import node_section, wait_for
 from svm_friction_ros.reference import SineReference
 from svm_friction_ros.simulation import simulate
 from svm_friction_ros.svr import SplineSVR

@@ -13,7 +13,7 @@ pytestmark = pytest.mark.ros      # every test here starts processes
 def test_main_command_runs_the_loop_and_prints_the_summary(tmp_path):
     out = tmp_path / "demo"
     result = subprocess.run(
-        [sys.executable, "-m", "svm_friction_ros.launch", "--system", "2", "--duration", "2",
+        [sys.executable, "-m", "svm_friction_ros.servo_loop", "--system", "2", "--duration", "2",
          "--real-time-factor", "0", "--domain-id", str(free_domain_id()), "--out", str(out)],
         capture_output=True, text=True, timeout=180)
     assert result.returncode == 0, result.stdout + result.stderr
@@ -26,7 +26,7 @@ def test_main_command_runs_the_loop_and_prints_the_summary(tmp_path):
 
 
 def test_summary_warns_when_a_realtime_run_was_not_the_loop_the_paper_assumes(capsys):
-    from svm_friction_ros.launch import loop_warnings, print_summary
+    from svm_friction_ros.servo_loop import loop_warnings, print_summary
 
     def summary(clock_mode, fresh, watchdog_samples):
         return {"system": 1, "clock_mode": clock_mode, "duration": 3.0, "out": "out",
@@ -55,9 +55,8 @@ def test_nodes_get_the_package_fastdds_profile_and_fast_dds_reads_it(tmp_path, m
     variable pointing at a broken profile makes Fast DDS complain — so it is the file Fast DDS
     loads.
     """
-    from svm_friction_ros.launch import (DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,
-                                         package_config,
-                                         ros_environment)
+    from svm_friction_ros.processes import (DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,
+                                            package_config, ros_environment)
     monkeypatch.delenv(FASTDDS_PROFILE_VARIABLE, raising=False)
     env = ros_environment(free_domain_id(), "localhost")
     assert env[FASTDDS_PROFILE_VARIABLE] == str(package_config(DISCOVERY_PROFILE))

@@ -10,9 +10,9 @@ import yaml
 
 from svm_friction_ros import paper
 from svm_friction_ros.friction import friction_from_parameters
-from svm_friction_ros.launch import config_file, node_section
 from svm_friction_ros.nodes.controller_node import ControllerNode
 from svm_friction_ros.nodes.plant_node import DEFAULT_MASS, PLANT_PARAMETERS, PlantNode
+from svm_friction_ros.processes import config_file, node_section
 
 SYSTEMS = {1: ("system1", "lugre"), 2: ("system2", "stribeck")}
 

@@ -21,9 +21,10 @@ from rosgraph_msgs.msg import Clock
 from scipy.stats import theilslopes
 from sensor_msgs.msg import JointState
 
-from ros_harness import stamp_ns, wait_for
+from ros_harness import stamp_ns
 from svm_friction_ros.bag import BagReader, BagWriter
 from svm_friction_ros.bag.metadata import qos_profile_record
+from svm_friction_ros.processes import wait_for
 from test_recorder import (assert_values, collect_diagnostics, final_output, published_count,
                            start_publisher, start_recorder, STARTUP, wait_recorded,
                            wait_recorded_settled, wait_recording)

@@ -14,9 +14,9 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
 # colcon_install, ros2_graph and ros2_probe (fixtures) come from conftest.py
-from ros_harness import wait_for
 from svm_friction_ros.bag import BagWriter
 from svm_friction_ros.bag.metadata import qos_profile_record
+from svm_friction_ros.processes import wait_for
 from test_player import collect_with_arrival, replay_timing, START_NS, TYPE
 
 STARTUP = 30.0           # `ros2 run` + rclpy imports on a shared, loaded 2-core machine

@@ -22,7 +22,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 import pytest
 import yaml
 
-from ros_harness import BIN, CONFIG, stamp_ns, wait_for
+from ros_harness import BIN, CONFIG, stamp_ns
+from svm_friction_ros.processes import wait_for
 
 STARTUP = 30.0  # processes import rclpy (and numpy) on a shared, loaded machine
 REPORT_PERIOD = 0.1  # s between the test recorders' message-count reports on /diagnostics
@@ -237,7 +238,7 @@ def test_an_independent_rosbag2_reader_reads_the_recording_to_the_published_valu
                            count=500)
     assert published_count(loop) == 500
     wait_recorded(ros_probe, diagnostics, {"/servo/state": 500, "/servo/friction": 500})
-    assert stop(recorder) == 0
+    assert stop(recorder) == 0, final_output(recorder)
 
     typestore = get_typestore(Stores.ROS2_JAZZY)
     with Reader(bag) as reader:
@@ -273,7 +274,7 @@ def test_records_every_topic_exactly_including_late_and_latched_ones(ros_graph, 
     wait_recorded(ros_probe, diagnostics, {"/servo/state": 2000, "/servo/friction": 2000,
                                            "/latched": 1})
     wait_recorded_settled(ros_probe, diagnostics, ["/late"], late_done_ns)  # best effort
-    assert stop(recorder) == 0
+    assert stop(recorder) == 0, final_output(recorder)
     assert "complete" in final_output(recorder)
 
     header, summary, decoded = decoded_messages(bag / "run_0.mcap")
@@ -414,7 +415,7 @@ def test_a_qos_overrides_file_sets_the_subscription_qos_and_a_bad_one_is_refused
                          STARTUP, "the recorder subscribed to both topics")
     assert requested("/servo/state") == [ReliabilityPolicy.BEST_EFFORT]
     assert requested("/servo/friction") == [ReliabilityPolicy.RELIABLE]
-    assert stop(recorder) == 0
+    assert stop(recorder) == 0, final_output(recorder)
     bad = tmp_path / "bad.yaml"
     for text, says in (("/servo/state: {reliability: sometimes}\n", "bad reliability 'sometimes'"),
                        ("- not a mapping\n", "expected a mapping of topic names"),
@@ -438,7 +439,7 @@ def test_an_existing_bag_is_never_overwritten_unless_asked(ros_graph, tmp_path):
     assert (bag / "metadata.yaml").read_text() == "precious"
     recorder = start_recorder(ros_graph, bag, overwrite=True)
     wait_for(lambda: "recording to" in recorder.output(), STARTUP, what="recorder to start")
-    assert stop(recorder) == 0
+    assert stop(recorder) == 0, final_output(recorder)
     assert "rosbag2_bagfile_information" in (bag / "metadata.yaml").read_text()
 
 
@@ -450,7 +451,7 @@ def test_bad_topic_pattern_is_rejected_with_a_reason(ros_graph, ros_probe, tmp_p
     results = ros_probe.set_parameters("recorder_node", {"chunk_size": 4096})
     assert not results[0].successful
     assert ros_probe.get_parameters("recorder_node", ["include_regex"]) == {"include_regex": ".*"}
-    assert stop(recorder) == 0
+    assert stop(recorder) == 0, final_output(recorder)
 
 
 @pytest.mark.skipif(not (BIN / "plant_node").exists(), reason="plant_node not installed yet")
@@ -476,7 +477,7 @@ def test_plant_at_1khz_no_state_is_lost_once_recorded(ros_graph, ros_probe, tmp_
     # exited; where the recording started is unknown, so: until the recorder has taken them all
     wait_recorded_settled(ros_probe, diagnostics, ["/servo/state", "/servo/friction"],
                           time.time_ns())
-    assert stop(recorder) == 0
+    assert stop(recorder) == 0, final_output(recorder)
     with BagReader(bag) as reader:
         reader.verify()
         series = {topic: read_joint_states(reader, topic)
@@ -514,7 +515,7 @@ def test_paced_plant_every_published_state_is_in_the_bag(ros_graph, ros_probe, t
     wait_for(lambda: not plant.alive(), 30.0, what="plant to hand over its last samples and exit")
     wait_recorded(ros_probe, diagnostics,
                   {"/servo/state": published, "/servo/friction": published})
-    assert stop(recorder) == 0
+    assert stop(recorder) == 0, final_output(recorder)
     with BagReader(bag) as reader:
         series = {topic: read_joint_states(reader, topic)
                   for topic in ("/servo/state", "/servo/friction")}

@@ -19,8 +19,8 @@ from ros2_cli import Ros2Graph
 from ros_harness import RosProbe
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import friction_from_parameters
-from svm_friction_ros.launch import node_section
 from svm_friction_ros.plant import ServoPlant
+from svm_friction_ros.processes import node_section
 from svm_friction_ros.reference import SineReference
 from svm_friction_ros.simulation import simulate
 from svm_friction_ros.svr import SplineSVR
@@ -230,9 +230,11 @@ def test_ros2_launch_runs_the_loop_and_records_a_bag_from_sample_0(ros2_graph, r
     `ros2 launch svm_friction_ros servo_loop.launch.py system:=2 record:=true bag:=<dir>`.
 
     Commands flow, the nodes answer `ros2 param get`, and after Ctrl-C (SIGINT to the group) the
-    bag folder holds metadata.yaml and an .mcap whose /servo/state starts at sample 0.
+    bag folder holds metadata.yaml and an .mcap whose /servo/state starts at sample 0; `ros2 run
+    … trainer_node` fits on that bag a model of the friction it recorded.
     """
     from svm_friction_ros.bag import BagReader, read_joint_states
+    from svm_friction_ros.compensators import load_compensator
 
     bag = tmp_path / "run1"
     launch = ros2_graph.launch(LAUNCH_FILE, system=2, record="true", bag=bag)
@@ -254,6 +256,16 @@ def test_ros2_launch_runs_the_loop_and_records_a_bag_from_sample_0(ros2_graph, r
     samples = list((states.stamp * 1000).round().astype(int))
     assert samples[0] == 0 and samples == list(range(len(samples)))    # gated: from sample 0 on
     assert len(samples) > 200
+
+    # the README's next line: `ros2 run svm_friction_ros trainer_node` on that bag
+    model = tmp_path / "model.json"
+    trainer = ros2_graph.run("trainer_node", "-p", f"bag:={bag}", "-p", f"model_path:={model}")
+    assert trainer.wait(STARTUP + 120) == 0, trainer.output()
+    with BagReader(bag) as reader:
+        friction = read_joint_states(reader, "/servo/friction")
+    misfit = load_compensator(model).predict(friction.velocity) - friction.effort
+    moving = np.abs(friction.velocity) > 0.1
+    assert np.sqrt(np.mean(misfit[moving] ** 2)) < 0.05    # N·m: the friction law it saw
 
 
 def test_ros2_launch_arguments_reach_the_nodes_in_a_namespace(colcon_install, ros2_graph,

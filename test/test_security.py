@@ -4,7 +4,7 @@ Security: discovery limited to this host, data files, no bag content used as a p
 Discovery limited to this host, files that hold data and never code, and nothing a bag contains
 used as a path outside the folders the user named.
 
-- the main command (`python -m svm_friction_ros.launch`) gives every node it starts
+- the main command (`python -m svm_friction_ros.servo_loop`) gives every node it starts
   ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and the --domain-id asked for, even when the calling
   shell says SUBNET and another domain, and the graph is reachable on that domain;
 - model files, trajectory files and bag metadata are parsed as data: a model JSON with extra keys
@@ -33,10 +33,11 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 import yaml
 
-from ros_harness import BIN, free_domain_id, RosProbe, wait_for
+from ros_harness import BIN, free_domain_id, RosProbe
 from simulated_bags import paper_pd_run, write_run_bag
 from svm_friction_ros.bag import BagError, BagReader, BagWriter
 from svm_friction_ros.friction import LuGreFriction
+from svm_friction_ros.processes import wait_for
 from svm_friction_ros.simulation import Trajectory
 from svm_friction_ros.svr import ModelFileError, SplineSVR
 
@@ -74,8 +75,9 @@ def test_main_command_limits_discovery_to_this_host_and_uses_the_domain_id_asked
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
                ROS_DOMAIN_ID=str((domain + 50) % 100),
                AMENT_PREFIX_PATH=sys.prefix, PYTHONUNBUFFERED="1")
-    launch = subprocess.Popen([sys.executable, "-m", "svm_friction_ros.launch", "--duration", "4",
-                               "--domain-id", str(domain), "--out", str(tmp_path / "out")],
+    launch = subprocess.Popen([sys.executable, "-m", "svm_friction_ros.servo_loop",
+                               "--duration", "4", "--domain-id", str(domain),
+                               "--out", str(tmp_path / "out")],
                               cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                               start_new_session=True)
     graph = type("Graph", (), {"domain_id": domain})()
@@ -104,12 +106,14 @@ def test_main_command_limits_discovery_to_this_host_and_uses_the_domain_id_asked
         output = launch.communicate(timeout=120)[0].decode(errors="replace")
     assert launch.returncode == 0, output[-2000:]
 
-    from svm_friction_ros.launch import parse_arguments, ros_environment
+    from svm_friction_ros.processes import ros_environment
+    from svm_friction_ros.servo_loop import parse_arguments
     assert ros_environment(7, parse_arguments([]).discovery)["ROS_AUTOMATIC_DISCOVERY_RANGE"] \
         == "LOCALHOST"
     # only if asked
     assert ros_environment(7, "subnet")["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
-    bad = run([sys.executable, "-m", "svm_friction_ros.launch", "--domain-id", "232"], cwd=REPO)
+    bad = run([sys.executable, "-m", "svm_friction_ros.servo_loop", "--domain-id", "232"],
+              cwd=REPO)
     assert bad.returncode == 2 and "--domain-id" in bad.stderr
 
 

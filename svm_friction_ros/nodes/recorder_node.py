@@ -221,8 +221,12 @@ class RecorderNode(Node):
         """
         Take what is still queued, then close the bag (summary, indexes, metadata.yaml).
 
-        A bag that cannot be completed is said so, with the command that recovers it.
+        A bag that cannot be completed is said so, with the command that recovers it. The timers
+        stop first: run_node still turns the executor while the publishers flush, and a take or
+        a count after the close would write to a closed bag.
         """
+        for timer in self.timers:
+            timer.cancel()
         try:
             if not self.finished.done():
                 self._take_queued()

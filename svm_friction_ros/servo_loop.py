@@ -8,8 +8,8 @@ and controller (and the recorder, when asked and installed) with
 (escalating to SIGTERM, then SIGKILL), and prints the RMS tracking error and the loop figures
 that the nodes wrote to their report files.
 
-    svm_friction_demo --system 1 --duration 20
-    python -m svm_friction_ros.launch --system 2 --real-time-factor 0 --model out/model.json
+    servo_loop --system 1 --duration 20
+    python -m svm_friction_ros.servo_loop --system 2 --real-time-factor 0 --model out/model.json
 
 Discovery is limited to this host unless --discovery subnet is given.
 """
@@ -18,112 +18,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 from pathlib import Path
-import shutil
-import signal
-import subprocess
 import sys
 import time
 
 from .compensators import COMPENSATORS
 from .loop_core import CLOCK_MODES
-
-CONFIG_FILES = {1: "system1_lugre.yaml", 2: "system2_stribeck.yaml"}
-DISCOVERY_PROFILE = "fastdds_discovery.xml"
-# the name Fast DDS 2.14 (Jazzy) reads
-FASTDDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
-STOP_ESCALATION = ((signal.SIGINT, 10.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0))
-
-
-def config_file(system: int) -> Path:
-    """Return the system's parameter file."""
-    return package_config(CONFIG_FILES[system])
-
-
-def package_config(name: str) -> Path:
-    """Return a file of config/: from the source tree, or from an installed share folder."""
-    source = Path(__file__).resolve().parent.parent / "config" / name
-    if source.exists():
-        return source
-    from ament_index_python.packages import get_package_share_directory
-    return Path(get_package_share_directory("svm_friction_ros")) / "config" / name
-
-
-def node_section(config: dict, node: str) -> dict:
-    """
-    Return the `ros__parameters` of `node` in a parameter file's content.
-
-    Under `/**/<node>` (any namespace, as the package's files write it) or under the bare node
-    name.
-    """
-    for key in (f"/**/{node}", node, f"/{node}"):
-        if key in config:
-            return dict(config[key].get("ros__parameters", {}))
-    return {}
-
-
-def node_executable(name: str) -> str | None:
-    """Return a node's console script: beside this Python first (a venv), then on PATH."""
-    beside = Path(sys.executable).parent / name
-    return str(beside) if beside.exists() else shutil.which(name)
-
-
-def ros_environment(domain_id: int, discovery: str) -> dict:
-    env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(domain_id)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST" if discovery == "localhost" else "SUBNET"
-    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-    # nodes joining a running graph are seen in ~1 s instead of often ~3.5 s (see the file)
-    env.setdefault(FASTDDS_PROFILE_VARIABLE, str(package_config(DISCOVERY_PROFILE)))
-    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
-
-
-def sourced_environment(env: dict, *setup_scripts: Path) -> dict:
-    """
-    Return `env` after bash has sourced each of `setup_scripts`.
-
-    `setup_scripts` are a colcon install's or the ros2 command line's setup.bash; the environment
-    is read back from the shell, so that nothing the scripts set is guessed.
-    """
-    sources = "; ".join(f'source "${i + 1}"' for i in range(len(setup_scripts)))
-    dump = subprocess.run(["bash", "-c", f"set -e; {sources}; env -0", "source",
-                           *map(str, setup_scripts)],
-                          env=env, capture_output=True, timeout=60, check=True).stdout
-    return dict(item.split("=", 1) for item in dump.decode().split("\0") if "=" in item)
-
-
-class NodeRun:
-    """One node process, its output in `<out>/<name>.log`."""
-
-    def __init__(self, name: str, command: list[str], env: dict, out: Path, preexec_fn=None):
-        self.name = name
-        self.log_path = out / f"{name}.log"
-        self._log = open(self.log_path, "wb")
-        self.proc = subprocess.Popen(command, env=env, stdout=self._log, stderr=subprocess.STDOUT,
-                                     start_new_session=True,  # our SIGINT reaches it only from us
-                                     preexec_fn=preexec_fn)
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def stop(self) -> int:
-        """SIGINT, then SIGTERM, then SIGKILL, each after a grace period."""
-        for sig, grace in STOP_ESCALATION:
-            if not self.alive():
-                break
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(grace)
-            except subprocess.TimeoutExpired:
-                print(f"{self.name} did not stop on {sig.name}", file=sys.stderr)
-        self._log.close()
-        return self.proc.returncode
-
-    def tail(self, lines: int = 15) -> str:
-        return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+from .processes import (compensator_parameters, config_file, CONFIG_FILES, node_executable,
+                        NodeRun, ros_environment)
 
 
 def parse_arguments(argv=None) -> argparse.Namespace:
@@ -201,20 +103,6 @@ def node_parameters(args, node: str, report: Path) -> list[str]:
             name, value = assignment.split(":=", 1)
             values[name] = value
     return [arg for name, value in values.items() for arg in ("-p", f"{name}:={value}")]
-
-
-def compensator_parameters(compensator: str | None, model) -> dict:
-    """
-    Return the controller's compensator and model_path parameters for a launcher's options.
-
-    A model file alone is an SVR's (compensator svm), as before there were other kinds; no
-    option leaves both to the parameter file. The node checks the names and the file's kind.
-    """
-    values = {"model_path": os.path.abspath(model)} if model else {}
-    compensator = compensator or ("svm" if model else None)
-    if compensator:
-        values["compensator"] = compensator
-    return values
 
 
 def run(args) -> dict:
