@@ -9,7 +9,7 @@ ROS2_CLI_INSTALLER ?= $(firstword $(wildcard ../shared/ros2-cli/install.sh /work
                         ../shared/ros2-cli/install.sh)
 ROS2_CLI := $(VENV)/opt/ros2-cli/.installed
 
-.PHONY: setup demo reproduce compare test test-unit bench clean
+.PHONY: setup demo reproduce compare sweep test test-unit bench clean
 setup: $(STAMP) $(ROS2_CLI)
 
 $(STAMP): requirements.txt setup.py package.xml
@@ -30,6 +30,10 @@ reproduce: setup
 
 compare: setup
 	$(PY) -m svm_friction_ros.compare --out out/comparison
+
+# the compensators under perturbed friction, gains and SVR settings, on a local Dask cluster
+sweep: setup
+	$(VENV)/bin/sweep_robustness --out out/sweep
 
 test: setup
 	$(PY) -m pytest

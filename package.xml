@@ -27,9 +27,11 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- no rosdep key exists for these (rosdep/python.yaml, rosdep/base.yaml); install them with
-       pip install osqp==1.1.3 clarabel==0.11.1 mcap==1.6.0 zstandard==0.26.0
+       pip install osqp==1.1.3 clarabel==0.11.1 mcap==1.6.0 zstandard==0.26.0 dask==2026.8.0
+       distributed==2026.8.0
        (the versions of requirements.txt): osqp, clarabel (SVR solvers), mcap (bags),
-       zstandard (compressed bag chunks) -->
+       zstandard (compressed bag chunks), dask and distributed (the robustness sweep's cluster,
+       sweep_robustness) -->
 
   <!-- test: what test/ imports or runs, beyond the run dependencies -->
   <test_depend>ament_flake8</test_depend>

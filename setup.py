@@ -40,6 +40,7 @@ setup(
             "bag_report = svm_friction_ros.bag_report:main",
             "reproduce_paper = svm_friction_ros.reproduce:main",
             "compare_compensators = svm_friction_ros.compare:main",
+            "sweep_robustness = svm_friction_ros.sweep:main",
         ],
     },
 )

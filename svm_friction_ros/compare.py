@@ -26,8 +26,6 @@ import shutil
 import sys
 import time
 
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 import numpy as np
 
 from . import servo_loop
@@ -38,6 +36,7 @@ from .compensators import (build_controller, IntegralAction, load_compensator, M
 from .identification import Pairs, pairs_from_dynamics, pairs_from_friction
 from .metrics import compute_metrics, DEFAULT_WINDOW
 from .plant import HardwareOptions, ServoPlant
+from .plots import new_figure, save_figure
 from .reference import SineReference
 from .reproduce import PAPER_C, PAPER_EPSILON, PAPER_KD, PAPER_KP, SAMPLE_PERIOD, SYSTEMS
 from .simulation import simulate, Trajectory
@@ -132,15 +131,21 @@ def identification_pairs(trajectory: Trajectory, hardware: str) -> Pairs:
 
 
 def run(system: str, compensator, duration: float,
-        hardware: HardwareOptions = HardwareOptions()) -> Trajectory:
-    """One closed-loop run of the paper's set-up on ``system`` with ``compensator``."""
-    description, mass, friction = SYSTEMS[system]
-    plant = ServoPlant(mass, friction(), sample_period=SAMPLE_PERIOD, hardware=hardware)
-    controller = build_controller(compensator, PAPER_KP, PAPER_KD, SineReference())
+        hardware: HardwareOptions = HardwareOptions(), kp: float = PAPER_KP,
+        kd: float = PAPER_KD, friction=None) -> Trajectory:
+    """
+    One closed-loop run of the paper's set-up on ``system`` with ``compensator``.
+
+    ``kp``, ``kd`` and ``friction`` (a friction law instead of the system's table) are what a
+    robustness sweep varies.
+    """
+    description, mass, table = SYSTEMS[system]
+    plant = ServoPlant(mass, friction or table(), sample_period=SAMPLE_PERIOD, hardware=hardware)
+    controller = build_controller(compensator, kp, kd, SineReference())
     return simulate(plant, controller, duration,
                     metadata={"system": system, "friction": description, "mass": mass,
-                              "controller": type(controller).__name__, "kp": PAPER_KP,
-                              "kd": PAPER_KD, "hardware": str(hardware)})
+                              "controller": type(controller).__name__, "kp": kp, "kd": kd,
+                              "hardware": str(hardware)})
 
 
 def ros_arguments(name: str, model_path: Path, hardware: HardwareOptions) -> list[str]:
@@ -345,12 +350,6 @@ def read_csv(path) -> list[ComparisonRow]:
                 for row in csv.DictReader(stream)]
 
 
-def _panels(count: int):
-    figure = Figure(figsize=(7.5, 1.5 * count + 0.8), layout="constrained")
-    FigureCanvasAgg(figure)
-    return figure, figure.subplots(count, 1, sharex=True, squeeze=False)[:, 0]
-
-
 def _shown(result: Comparison, hardware: str, system: str) -> tuple[str, dict]:
     """Return the place whose runs a figure shows (offline if run) and its trajectories."""
     names = result.compensators[hardware]
@@ -362,7 +361,7 @@ def _shown(result: Comparison, hardware: str, system: str) -> tuple[str, dict]:
 def plot_errors(result: Comparison, system: str, path, hardware: str = "off") -> Path:
     """Plot the position error of every compensator on ``system``, one panel each."""
     where, runs = _shown(result, hardware, system)
-    figure, axes = _panels(len(runs))
+    figure, axes = new_figure(len(runs), width=7.5, row_height=1.5, sharex=True)
     for axis, (name, trajectory) in zip(axes, runs.items()):
         axis.plot(trajectory.t, trajectory.position_error, lw=0.8, color="tab:red")
         axis.set_ylabel("e [rad]")
@@ -371,7 +370,7 @@ def plot_errors(result: Comparison, system: str, path, hardware: str = "off") ->
     axes[0].figure.suptitle(f"Position error on {system}, hardware {hardware}, {where} "
                             "(models from system1)")
     axes[-1].set_xlabel("t [s]")
-    return _save(figure, path)
+    return save_figure(figure, path, dpi=100)
 
 
 def plot_friction_estimates(result: Comparison, system: str, path,
@@ -379,7 +378,7 @@ def plot_friction_estimates(result: Comparison, system: str, path,
     """Plot each compensator's f̂ against the true friction over time (PD alone left out)."""
     where, runs = _shown(result, hardware, system)
     runs.pop("pd", None)
-    figure, axes = _panels(len(runs))
+    figure, axes = new_figure(len(runs), width=7.5, row_height=1.5, sharex=True)
     for axis, (name, trajectory) in zip(axes, runs.items()):
         axis.plot(trajectory.t, trajectory.friction, lw=0.8, color="k", label="true f")
         axis.plot(trajectory.t, trajectory.friction_estimate, "--", lw=0.8, color="tab:blue",
@@ -391,14 +390,7 @@ def plot_friction_estimates(result: Comparison, system: str, path,
     axes[0].figure.suptitle(f"Friction estimate against truth on {system}, hardware {hardware}, "
                             f"{where}")
     axes[-1].set_xlabel("t [s]")
-    return _save(figure, path)
-
-
-def _save(figure, path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=100)
-    return path
+    return save_figure(figure, path, dpi=100)
 
 
 def write_outputs(result: Comparison, out: Path, window=DEFAULT_WINDOW) -> dict[str, Path]:

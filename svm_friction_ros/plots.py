@@ -19,23 +19,26 @@ _QUANTITIES = {
 }
 
 
-def _new_figure(rows: int) -> tuple[Figure, np.ndarray]:
-    figure = Figure(figsize=(7.0, 2.4 * rows + 0.6), layout="constrained")
+def new_figure(rows: int, width: float = 7.0, row_height: float = 2.4,
+               sharex: bool = False) -> tuple[Figure, np.ndarray]:
+    """Return a figure of `rows` panels stacked, and its axes (no pyplot: no global state)."""
+    figure = Figure(figsize=(width, row_height * rows + 0.6), layout="constrained")
     FigureCanvasAgg(figure)
-    return figure, figure.subplots(rows, 1, squeeze=False)[:, 0]
+    return figure, figure.subplots(rows, 1, sharex=sharex, squeeze=False)[:, 0]
 
 
-def _save(figure: Figure, path) -> Path:
+def save_figure(figure: Figure, path, dpi: int = 110) -> Path:
+    """Write `figure` as PNG to `path` (its folder created) and return the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=110)
+    figure.savefig(path, dpi=dpi)
     return path
 
 
 def plot_tracking(trajectory, quantity: str, title: str, path) -> Path:
     """Position or velocity tracking (actual against desired) above the tracking error."""
     actual, desired, error, label, error_label = _QUANTITIES[quantity]
-    figure, (top, bottom) = _new_figure(2)
+    figure, (top, bottom) = new_figure(2)
     t = trajectory.t
     top.plot(t, getattr(trajectory, desired), "k--", lw=1.0, label="desired")
     top.plot(t, getattr(trajectory, actual), lw=1.0, label="actual")
@@ -47,15 +50,15 @@ def plot_tracking(trajectory, quantity: str, title: str, path) -> Path:
     bottom.set_xlabel("t [s]")
     for axis in (top, bottom):
         axis.grid(True, alpha=0.3)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def plot_torque(trajectory, title: str, path) -> Path:
-    figure, (axis,) = _new_figure(1)
+    figure, (axis,) = new_figure(1)
     axis.plot(trajectory.t, trajectory.applied_torque, lw=1.0)
     axis.set(title=title, xlabel="t [s]", ylabel="u [N·m]")
     axis.grid(True, alpha=0.3)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def plot_friction(trajectory, title: str, path) -> Path:
@@ -64,7 +67,7 @@ def plot_friction(trajectory, title: str, path) -> Path:
 
     Against velocity: the learnt map.
     """
-    figure, (in_time, in_velocity) = _new_figure(2)
+    figure, (in_time, in_velocity) = new_figure(2)
     t = trajectory.t
     in_time.plot(t, trajectory.friction, lw=1.0, label="true f")
     in_time.plot(t, trajectory.friction_estimate, "--", lw=1.0, label="SVM estimate f̂")
@@ -77,17 +80,17 @@ def plot_friction(trajectory, title: str, path) -> Path:
     in_velocity.legend(loc="upper left", markerscale=8)
     for axis in (in_time, in_velocity):
         axis.grid(True, alpha=0.3)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def plot_error_comparison(runs: Sequence[tuple[str, object]], quantity: str, title: str,
                           path) -> Path:
     """Return the tracking error of several runs on one axis, e.g. PD against PD + SVM."""
     error, error_label = _QUANTITIES[quantity][2], _QUANTITIES[quantity][4]
-    figure, (axis,) = _new_figure(1)
+    figure, (axis,) = new_figure(1)
     for label, trajectory in runs:
         axis.plot(trajectory.t, getattr(trajectory, error), lw=1.0, label=label)
     axis.set(title=title, xlabel="t [s]", ylabel=error_label)
     axis.legend(loc="upper right")
     axis.grid(True, alpha=0.3)
-    return _save(figure, path)
+    return save_figure(figure, path)

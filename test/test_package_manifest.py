@@ -47,7 +47,8 @@ MODULE_KEYS = {
     "ament_pep257": "ament_pep257",
 }
 # top-level module -> pip distribution, for the libraries that have no rosdep key
-PIP_ONLY = {"osqp": "osqp", "clarabel": "clarabel", "mcap": "mcap", "zstandard": "zstandard"}
+PIP_ONLY = {"osqp": "osqp", "clarabel": "clarabel", "mcap": "mcap", "zstandard": "zstandard",
+            "dask": "dask", "distributed": "distributed"}
 
 
 def imported_modules(roots) -> dict:

@@ -1,0 +1,176 @@
+"""
+Robustness sweep throughput: the same N runs serially and on a local Dask cluster in one call.
+
+The runs are the first N of a ``sweep_robustness`` plan (every factor group varied, Latin
+hypercube, seed 0; each sample runs the six compensators on both systems, so the last sample may
+be cut short). The compensators are identified once, before either pass, and both passes get the
+same list; the SVM runs of each sample need an SVR retrained at its (C, ε), which both passes
+count in their time. The Dask pass runs on a ``distributed.LocalCluster`` (one single-threaded
+worker process per CPU unless ``--workers``), started once and timed apart. Prints runs/s of both
+and their ratio, checks the two result lists are identical run by run, and writes the figures to a
+JSON file.
+
+The runs go in ``--blocks`` contiguous blocks, each executed serially and on Dask one after the
+other (serial first in even blocks, Dask first in odd ones), the times summed per pass: on a
+machine shared with other work, a change of its load then weighs on both passes alike instead of
+on whichever ran during it.
+
+    .venv/bin/python bench/bench_sweep.py [--runs 1000] [--duration 20] [--json PATH] [--out DIR]
+
+The load average of the machine at the start, after each block and at the end is in the JSON
+file: the passes share the CPUs with whatever else runs, so a busy machine shows as lower rates.
+"""
+from __future__ import annotations
+
+import argparse
+from collections import Counter
+from dataclasses import asdict
+import datetime
+import json
+import math
+import os
+from pathlib import Path
+import platform
+import sys
+import time
+
+from svm_friction_ros import sweep
+
+
+def machine() -> dict:
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.partition(":")[2].strip()
+                break
+    except OSError:
+        pass
+    try:
+        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2 ** 30
+    except (ValueError, OSError, AttributeError):
+        memory = math.nan
+    return {"cpus": sweep.local_worker_count(), "cpu_model": model,
+            "load_average": list(os.getloadavg()),
+            "memory_gib": round(memory, 1), "platform": platform.platform(),
+            "python": platform.python_version()}
+
+
+def _no_nan(value):
+    """Return ``value`` with NaN as None (null), so the JSON file is strict JSON."""
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    if isinstance(value, dict):
+        return {key: _no_nan(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_no_nan(item) for item in value]
+    return value
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument("--runs", type=int, default=1000)
+    parser.add_argument("--duration", type=float, default=20.0, help="seconds per run")
+    parser.add_argument("--identification-duration", type=float, default=20.0)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=None,
+                        help="LocalCluster worker processes (default: one per CPU)")
+    parser.add_argument("--blocks", type=int, default=10,
+                        help="blocks of runs, each run serially and on Dask in turn")
+    parser.add_argument("--bound", type=float, default=sweep.DEFAULT_BOUND)
+    parser.add_argument("--json", type=Path, default=Path("out/bench/sweep.json"))
+    parser.add_argument("--out", type=Path, default=None,
+                        help="also write the Dask pass's sweep outputs (CSV, figures) here")
+    args = parser.parse_args(argv)
+    if args.runs < 1:
+        parser.error(f"--runs must be ≥ 1, got {args.runs}")
+    if not 1 <= args.blocks <= args.runs:
+        parser.error(f"--blocks must be between 1 and --runs, got {args.blocks}")
+    per_sample = len(sweep.SYSTEM_FRICTION) * len(sweep.COMPENSATORS)
+    try:
+        plan = sweep.make_plan(math.ceil(args.runs / per_sample), seed=args.seed,
+                               duration=args.duration,
+                               identification_duration=args.identification_duration)
+    except ValueError as problem:
+        parser.error(str(problem))
+    runs = plan.runs()[:args.runs]
+    trainings = len({sweep.svr_settings(r) for r in runs} - {None})
+    progress = sys.stderr.isatty()
+    print(f"{len(runs)} runs of {plan.duration:g} s (window {plan.window[0]:g}-"
+          f"{plan.window[1]:g} s) from {plan.samples} samples; {trainings} SVR retrainings")
+
+    host = machine()      # the load average before the passes
+    started = time.perf_counter()
+    context = sweep.identify_nominal(plan.identification_duration)
+    identification = time.perf_counter() - started
+    print(f"identified on {len(context.pairs)} pairs in {identification:.1f} s")
+
+    started = time.perf_counter()
+    serial, on_dask, blocks = [], [], []
+    with sweep.dask_client(workers=args.workers) as client:
+        startup_s = time.perf_counter() - started
+        where = sweep.executor_description(client)
+        print(f"LocalCluster of {where['workers']} worker processes up in {startup_s:.1f} s")
+        edges = [round(k * len(runs) / args.blocks) for k in range(args.blocks + 1)]
+        for k in range(args.blocks):
+            block = runs[edges[k]:edges[k + 1]]
+            seconds = {}
+            for mode in (("serial", "dask") if k % 2 == 0 else ("dask", "serial")):
+                started = time.perf_counter()
+                if mode == "serial":
+                    serial += sweep.run_serial(block, context, progress)
+                else:
+                    on_dask += sweep.run_dask(block, context, client, progress)
+                seconds[mode] = time.perf_counter() - started
+            blocks.append({"runs": [block[0].run, block[-1].run], **seconds,
+                           "load_average": list(os.getloadavg())})
+            print(f"block {k + 1}/{args.blocks} (runs {block[0].run}-{block[-1].run}): serial "
+                  f"{seconds['serial']:.1f} s, dask {seconds['dask']:.1f} s, load "
+                  f"{os.getloadavg()[0]:.1f}", flush=True)
+    serial_s = sum(b["serial"] for b in blocks)
+    dask_s = sum(b["dask"] for b in blocks)
+    serial.sort(key=lambda r: r.run)
+    on_dask.sort(key=lambda r: r.run)
+
+    serial, on_dask = sweep.with_ratios(serial), sweep.with_ratios(on_dask)
+    identical = sweep.identical(serial, on_dask)
+    ratio = serial_s / dask_s
+    summary = sweep.summarize(on_dask, args.bound)
+    print()
+    print("| pass | runs | time [s] | runs/s |")
+    print("|---|---:|---:|---:|")
+    print(f"| serial (this process) | {len(runs)} | {serial_s:.1f} | {len(runs) / serial_s:.3f} |")
+    print(f"| Dask LocalCluster, {where['workers']} worker processes | {len(runs)} | {dask_s:.1f} "
+          f"| {len(runs) / dask_s:.3f} |")
+    print(f"\nDask / serial runs/s: {ratio:.2f}; identical run by run: {identical}\n")
+    print(sweep.summary_markdown(summary, args.bound, plan.window))
+
+    figures = {
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "command": " ".join([os.path.relpath(sys.executable), *sys.argv] if argv is None
+                            else ["bench/bench_sweep.py", *argv]),
+        "machine": host, "versions": sweep.versions(),
+        "runs": len(runs), "samples": plan.samples, "duration": plan.duration,
+        "window": list(plan.window), "seed": plan.seed, "svr_retrainings": trainings,
+        "identification_s": identification,
+        "serial": {"seconds": serial_s, "runs_per_s": len(runs) / serial_s},
+        "dask": {**where, "startup_s": startup_s, "seconds": dask_s,
+                 "runs_per_s": len(runs) / dask_s,
+                 "runs_per_s_with_startup": len(runs) / (dask_s + startup_s)},
+        "blocks": blocks, "ratio": ratio, "identical": identical,
+        "statuses": dict(Counter(r.status.partition(":")[0] for r in on_dask)),
+        "bound": args.bound, "summary": [asdict(row) for row in summary]}
+    figures["load_average_at_end"] = list(os.getloadavg())
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(_no_nan(figures), indent=1, allow_nan=False) + "\n")
+    print(f"wrote {args.json}")
+    if args.out is not None:
+        metadata = sweep.plan_metadata(plan, context, bound=args.bound, command=figures["command"],
+                                       runs=len(runs), **where)
+        paths = sweep.write_outputs(on_dask, metadata, args.out, args.bound, plan.window)
+        print(f"wrote {', '.join(str(p) for p in paths.values())}")
+    return 0 if identical else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
