@@ -25,46 +25,14 @@ from __future__ import annotations
 import argparse
 from collections import Counter
 from dataclasses import asdict
-import datetime
-import json
 import math
 import os
 from pathlib import Path
-import platform
 import sys
 import time
 
+from bench_common import add_json_argument, BenchRun
 from svm_friction_ros import sweep
-
-
-def machine() -> dict:
-    model = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.partition(":")[2].strip()
-                break
-    except OSError:
-        pass
-    try:
-        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2 ** 30
-    except (ValueError, OSError, AttributeError):
-        memory = math.nan
-    return {"cpus": sweep.local_worker_count(), "cpu_model": model,
-            "load_average": list(os.getloadavg()),
-            "memory_gib": round(memory, 1), "platform": platform.platform(),
-            "python": platform.python_version()}
-
-
-def _no_nan(value):
-    """Return ``value`` with NaN as None (null), so the JSON file is strict JSON."""
-    if isinstance(value, float) and math.isnan(value):
-        return None
-    if isinstance(value, dict):
-        return {key: _no_nan(item) for key, item in value.items()}
-    if isinstance(value, list):
-        return [_no_nan(item) for item in value]
-    return value
 
 
 def main(argv=None) -> int:
@@ -78,7 +46,7 @@ def main(argv=None) -> int:
     parser.add_argument("--blocks", type=int, default=10,
                         help="blocks of runs, each run serially and on Dask in turn")
     parser.add_argument("--bound", type=float, default=sweep.DEFAULT_BOUND)
-    parser.add_argument("--json", type=Path, default=Path("out/bench/sweep.json"))
+    add_json_argument(parser, "bench_sweep")
     parser.add_argument("--out", type=Path, default=None,
                         help="also write the Dask pass's sweep outputs (CSV, figures) here")
     args = parser.parse_args(argv)
@@ -99,7 +67,7 @@ def main(argv=None) -> int:
     print(f"{len(runs)} runs of {plan.duration:g} s (window {plan.window[0]:g}-"
           f"{plan.window[1]:g} s) from {plan.samples} samples; {trainings} SVR retrainings")
 
-    host = machine()      # the load average before the passes
+    bench = BenchRun()      # the machine and its load average before the passes
     started = time.perf_counter()
     context = sweep.identify_nominal(plan.identification_duration)
     identification = time.perf_counter() - started
@@ -146,10 +114,7 @@ def main(argv=None) -> int:
     print(sweep.summary_markdown(summary, args.bound, plan.window))
 
     figures = {
-        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "command": " ".join([os.path.relpath(sys.executable), *sys.argv] if argv is None
-                            else ["bench/bench_sweep.py", *argv]),
-        "machine": host, "versions": sweep.versions(),
+        "versions": sweep.versions(),
         "runs": len(runs), "samples": plan.samples, "duration": plan.duration,
         "window": list(plan.window), "seed": plan.seed, "svr_retrainings": trainings,
         "identification_s": identification,
@@ -160,12 +125,9 @@ def main(argv=None) -> int:
         "blocks": blocks, "ratio": ratio, "identical": identical,
         "statuses": dict(Counter(r.status.partition(":")[0] for r in on_dask)),
         "bound": args.bound, "summary": [asdict(row) for row in summary]}
-    figures["load_average_at_end"] = list(os.getloadavg())
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(_no_nan(figures), indent=1, allow_nan=False) + "\n")
-    print(f"wrote {args.json}")
+    bench.write(args.json, figures)
     if args.out is not None:
-        metadata = sweep.plan_metadata(plan, context, bound=args.bound, command=figures["command"],
+        metadata = sweep.plan_metadata(plan, context, bound=args.bound, command=bench.command,
                                        runs=len(runs), **where)
         paths = sweep.write_outputs(on_dask, metadata, args.out, args.bound, plan.window)
         print(f"wrote {', '.join(str(p) for p in paths.values())}")
