@@ -114,11 +114,6 @@ def free_domain_id() -> int:
     return random.Random(os.getpid() * 7919 + time.monotonic_ns()).randint(1, 100)
 
 
-def output(run) -> str:
-    """Return what a `processes.NodeRun` process has written to its log so far."""
-    return run.log_path.read_text(errors="replace")
-
-
 class Probe:
     """An rclpy node in this process, on its own context and domain, to watch a graph."""
 

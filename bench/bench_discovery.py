@@ -24,7 +24,7 @@ import subprocess
 import sys
 import time
 
-from bench_common import add_json_argument, BenchRun, free_domain_id, output, Probe
+from bench_common import add_json_argument, BenchRun, free_domain_id, Probe
 from svm_friction_ros.processes import (config_file, DISCOVERY_PROFILE, FASTDDS_PROFILE_VARIABLE,
                                         node_executable, NodeRun, package_config, ros_environment,
                                         wait_for)
@@ -56,7 +56,7 @@ def one_run(log_dir: Path, timeout: float = 20.0) -> dict:
     try:
         observer = NodeRun("observer", [sys.executable, "-c", OBSERVER], env, log_dir)
         processes.append(observer)
-        wait_for(lambda: "ready" in output(observer), timeout, what="observer process up")
+        wait_for(lambda: "ready" in observer.output(), timeout, what="observer process up")
         processes.append(NodeRun("controller_node", node_command("controller_node"), env, log_dir))
         started = time.monotonic()
         plant = NodeRun("plant_node", node_command("plant_node", "clock_mode:=realtime"), env,
@@ -65,9 +65,9 @@ def one_run(log_dir: Path, timeout: float = 20.0) -> dict:
         probe.spin_until(lambda: probe.node.count_publishers("/servo/state"), timeout,
                          "the in-process observer to see the plant", interval=0.005)
         in_process = time.monotonic() - started
-        seen = wait_for(lambda: re.search(r"seen ([0-9.]+)", output(observer)), timeout,
+        seen = wait_for(lambda: re.search(r"seen ([0-9.]+)", observer.output()), timeout,
                         what="the observer process to see the plant")
-        first = wait_for(lambda: re.search(r"first command \(for sample (\d+)\)", output(plant)),
+        first = wait_for(lambda: re.search(r"first command \(for sample (\d+)\)", plant.output()),
                          timeout, what="the plant's first command")
         return {"in_process": in_process, "process": float(seen.group(1)) - started,
                 "first_command_sample": int(first.group(1))}

@@ -20,7 +20,7 @@ CONFIG_FILES = {1: "system1_lugre.yaml", 2: "system2_stribeck.yaml"}
 DISCOVERY_PROFILE = "fastdds_discovery.xml"
 # the name Fast DDS 2.14 (Jazzy) reads
 FASTDDS_PROFILE_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
-STOP_ESCALATION = ((signal.SIGINT, 10.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0))
+STOP_GRACE, KILL_GRACE = 10.0, 5.0      # s for SIGINT; then for SIGTERM, and SIGKILL
 
 
 def config_file(system: int) -> Path:
@@ -83,11 +83,17 @@ def sourced_environment(env: dict, *setup_scripts: Path) -> dict:
 
 
 class NodeRun:
-    """One node process, its output in `<out>/<name>.log`."""
+    """
+    One node process in a session of its own, its output in a log file in `out`.
 
-    def __init__(self, name: str, command: list[str], env: dict, out: Path, preexec_fn=None):
+    The one process helper of the project's commands, benches and tests. It stops with `sig`
+    (SIGINT: a node's clean stop) and escalates to SIGTERM, then SIGKILL to its process group.
+    """
+
+    def __init__(self, name: str, command: list[str], env: dict, out: Path, preexec_fn=None,
+                 log_name: str | None = None):
         self.name = name
-        self.log_path = out / f"{name}.log"
+        self.log_path = Path(out) / (log_name or f"{name}.log")
         self._log = open(self.log_path, "wb")
         self.proc = subprocess.Popen(command, env=env, stdout=self._log, stderr=subprocess.STDOUT,
                                      start_new_session=True,  # our SIGINT reaches it only from us
@@ -96,21 +102,36 @@ class NodeRun:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
-    def stop(self) -> int:
-        """SIGINT, then SIGTERM, then SIGKILL, each after a grace period."""
-        for sig, grace in STOP_ESCALATION:
+    def send_signal(self, sig: int) -> None:
+        if self.alive():
+            self.proc.send_signal(sig)
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = STOP_GRACE) -> int:
+        """Send `sig`, then SIGTERM, then SIGKILL to the group, each after a grace period."""
+        for step, grace in ((sig, timeout), (signal.SIGTERM, KILL_GRACE),
+                            (signal.SIGKILL, KILL_GRACE)):
             if not self.alive():
                 break
-            self.proc.send_signal(sig)
+            if step == signal.SIGKILL:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            else:
+                self.proc.send_signal(step)
             try:
                 self.proc.wait(grace)
             except subprocess.TimeoutExpired:
-                print(f"{self.name} did not stop on {sig.name}", file=sys.stderr)
+                print(f"{self.name} did not stop on {signal.Signals(step).name}",
+                      file=sys.stderr)
         self._log.close()
         return self.proc.returncode
 
+    def output(self) -> str:
+        """Return what the process has written so far (also after stop)."""
+        if not self._log.closed:
+            self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
     def tail(self, lines: int = 15) -> str:
-        return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        return "\n".join(self.output().splitlines()[-lines:])
 
 
 def compensator_parameters(compensator: str | None, model) -> dict:

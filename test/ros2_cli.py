@@ -128,12 +128,6 @@ class Ros2Process(NodeProcess):
         self.command = " ".join(["ros2", *map(str, args), *(["--ros-args", *map(str, ros_args)]
                                                             if ros_args else [])])
 
-    def output(self) -> str:
-        """Return what it printed so far; also after stop() (which closes the log)."""
-        if not self._log.closed:
-            self._log.flush()
-        return self.log_path.read_text(errors="replace")
-
     def send_signal(self, sig: int) -> None:
         if self.alive():
             os.killpg(self.proc.pid, sig)

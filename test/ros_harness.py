@@ -10,12 +10,10 @@ from contextlib import contextmanager
 import os
 from pathlib import Path
 import random
-import signal
-import subprocess
 import sys
 import time
 
-from svm_friction_ros.processes import ros_environment
+from svm_friction_ros.processes import NodeRun, ros_environment
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
@@ -70,7 +68,7 @@ def latest_values(diagnostics, prefix: str) -> dict | None:
     return status[2] if status else None
 
 
-class NodeProcess:
+class NodeProcess(NodeRun):
     """
     One console-script node started as a real process with `--ros-args`; output kept in a log file.
 
@@ -78,37 +76,11 @@ class NodeProcess:
     """
 
     def __init__(self, executable: str, env: dict, log_dir: Path, ros_args=(), args=()):
-        self.name = Path(executable).name
-        self.log_path = Path(log_dir) / f"{self.name}-{time.monotonic_ns()}.log"
-        cmd = [str(BIN / executable), *args]
+        name = Path(executable).name
+        command = [str(BIN / executable), *args]
         if ros_args:
-            cmd += ["--ros-args", *ros_args]
-        self._log = open(self.log_path, "wb")
-        self.proc = subprocess.Popen(cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT,
-                                     start_new_session=True)
-
-    def output(self) -> str:
-        self._log.flush()
-        return self.log_path.read_text(errors="replace")
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def send_signal(self, sig: int) -> None:
-        if self.alive():
-            self.proc.send_signal(sig)
-
-    def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
-        """Ask the node to stop, with SIGINT by default; escalate to SIGKILL after `timeout`."""
-        if self.alive():
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(5)
-        self._log.close()
-        return self.proc.returncode
+            command += ["--ros-args", *ros_args]
+        super().__init__(name, command, env, log_dir, log_name=f"{name}-{time.monotonic_ns()}.log")
 
 
 class RosGraph:
