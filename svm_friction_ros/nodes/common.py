@@ -65,10 +65,12 @@ def joint_state(*fields: str) -> JointState:
 # --- transport --------------------------------------------------------------------------------
 
 QOS_OVERRIDES = QoSOverridingOptions.with_default_policies()   # history, depth, reliability
-PUBLISHER_HISTORY = 2000
-"""Samples a reliable loop publisher keeps for readers that have not acknowledged them yet: 2 s at
-1 kHz. A recorder descheduled for longer than the history (10 samples = 10 ms before) lost
-samples in the middle of a run on a loaded 2-core machine; the depth costs only memory."""
+PUBLISHER_HISTORY = 10000
+"""Samples a reliable loop publisher keeps for readers that have not acknowledged them yet: 10 s
+at 1 kHz, 6 s of a loop running flat out. A recorder descheduled for longer than the history
+loses samples in the middle of a run: with 2,000, 1 of 7 paced runs at factor 0 beside two
+CPU-bound processes lost up to 392 samples of a topic, with 10,000 none of 9 (docs/reliability.md).
+Only samples not yet acknowledged are held, so the depth costs memory only while a reader lags."""
 
 
 def loop_qos(publisher: bool = False) -> QoSProfile:
