@@ -54,6 +54,7 @@ import tempfile
 import time
 
 from bench_common import add_json_argument, BenchRun
+from svm_friction_ros import paper
 from svm_friction_ros.processes import config_file, node_executable, NodeRun, ros_environment
 
 BUDGET_US = 1000.0               # one sample at T = 1 ms
@@ -436,11 +437,11 @@ def ros_free_costs(scale: float) -> dict:
     perf = time.perf_counter_ns
     samples = max(int(10_000 * scale), 1000)     # 10 s of sample time: x_d = sin t, 1.6 periods
     friction = LuGreFriction.table1()
-    plant = ServoPlant(0.0022, friction, 1e-3)
-    pd = PDSVMController(5.0, 1.0, SineReference())
+    plant = ServoPlant(paper.MASS["system1"], friction, paper.SAMPLE_PERIOD)
+    pd = PDSVMController(paper.KP, paper.KD, SineReference())
     velocities = np.linspace(-1.2, 1.2, 300)
     model = SplineSVR().fit(velocities, friction.static_map(velocities))
-    svm = PDSVMController(5.0, 1.0, SineReference(), model)
+    svm = PDSVMController(paper.KP, paper.KD, SineReference(), model)
     step_ns, pd_ns, svm_ns = [], [], []
     for _ in range(samples):
         t = plant.time
