@@ -155,6 +155,8 @@ def run_node(node_class, args=None, **node_arguments) -> int:
     try:
         while rclpy.ok() and not stop.is_set() and not (finished is not None and finished.done()):
             turn(executor)
+        if finished is not None and finished.done():
+            linger(executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -164,6 +166,23 @@ def run_node(node_class, args=None, **node_arguments) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     return getattr(node, "exit_status", 0)
+
+
+LINGER = 0.5
+
+
+def linger(executor, stop: threading.Event, seconds: float = LINGER) -> None:
+    """
+    Keep answering for a moment after the node ended on its own, unless stopped meanwhile.
+
+    A service answer (the player's `resume` that let a paused bag end) is handed to Fast DDS as
+    the callback returns; a process that exits at once can take it along unsent, and its client
+    waits in vain (seen under CPU load). A reader that missed it asks again on the writer's next
+    heartbeat (100 ms in the package's profile), hence 0.5 s.
+    """
+    deadline = time.monotonic() + seconds
+    while rclpy.ok() and not stop.is_set() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=min(0.05, max(deadline - time.monotonic(), 0.0)))
 
 
 def init_stoppable(args=None) -> threading.Event:
