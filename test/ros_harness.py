@@ -68,6 +68,17 @@ def latest_values(diagnostics, prefix: str) -> dict | None:
     return status[2] if status else None
 
 
+def flattened(parameters: dict, prefix: str = "") -> dict:
+    """{'friction': {'sigma0': 260.0}} → {'friction.sigma0': 260.0}, as the node names them."""
+    flat = {}
+    for name, value in parameters.items():
+        if isinstance(value, dict):
+            flat.update(flattened(value, f"{prefix}{name}."))
+        else:
+            flat[f"{prefix}{name}"] = value
+    return flat
+
+
 class NodeProcess(NodeRun):
     """
     One console-script node started as a real process with `--ros-args`; output kept in a log file.

@@ -8,6 +8,7 @@ are keyed by against the nodes' own, and the plant node's defaults against the s
 import pytest
 import yaml
 
+from ros_harness import flattened
 from svm_friction_ros import paper
 from svm_friction_ros.friction import friction_from_parameters
 from svm_friction_ros.nodes.controller_node import ControllerNode
@@ -17,23 +18,12 @@ from svm_friction_ros.processes import config_file, node_section
 SYSTEMS = {1: ("system1", "lugre"), 2: ("system2", "stribeck")}
 
 
-def flat(section: dict, prefix: str = "") -> dict:
-    """Return a ros__parameters block with nested names joined by dots, as ROS 2 declares them."""
-    out = {}
-    for key, value in section.items():
-        if isinstance(value, dict):
-            out.update(flat(value, f"{prefix}{key}."))
-        else:
-            out[prefix + key] = value
-    return out
-
-
 @pytest.mark.parametrize("number", sorted(SYSTEMS))
 def test_parameter_files_hold_the_paper_s_set_up(number):
     system, law = SYSTEMS[number]
     config = yaml.safe_load(config_file(number).read_text())
-    plant = flat(node_section(config, PlantNode.NAME))
-    controller = flat(node_section(config, ControllerNode.NAME))
+    plant = flattened(node_section(config, PlantNode.NAME))
+    controller = flattened(node_section(config, ControllerNode.NAME))
     assert plant["system"] == law
     assert plant["mass"] == paper.MASS[system] == DEFAULT_MASS[law]
     assert plant["sample_period"] == paper.SAMPLE_PERIOD == controller["sample_period"]

@@ -16,7 +16,7 @@ import yaml
 
 # colcon_install, ros2_graph and ros2_probe (fixtures) come from conftest.py
 from ros2_cli import Ros2Graph
-from ros_harness import RosProbe
+from ros_harness import flattened, RosProbe
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import friction_from_parameters
 from svm_friction_ros.plant import ServoPlant
@@ -50,17 +50,6 @@ def listening(probe, qos=PROBE_DEPTH, **topics):
     finally:
         for subscription in subscriptions:
             probe.node.destroy_subscription(subscription)
-
-
-def flattened(parameters: dict, prefix: str = "") -> dict:
-    """{'friction': {'sigma0': 260.0}} → {'friction.sigma0': 260.0}, as the node names them."""
-    flat = {}
-    for name, value in parameters.items():
-        if isinstance(value, dict):
-            flat.update(flattened(value, f"{prefix}{name}."))
-        else:
-            flat[f"{prefix}{name}"] = value
-    return flat
 
 
 def offline_run(params_file, duration: float):
