@@ -154,6 +154,22 @@ def test_an_existing_bag_is_not_overwritten_unless_asked(bag):
         assert reader.message_count == 11
 
 
+def test_a_closed_bag_refuses_more_messages_and_stays_as_it_was(tmp_path):
+    writer = BagWriter(tmp_path / "run")
+    state = writer.add_topic("/servo/state", TYPE, [RELIABLE])
+    writer.write(state, START_NS, serialize_message(joint_state(0)))
+    writer.close()
+    closed = (tmp_path / "run" / "run_0.mcap").read_bytes()
+    late = serialize_message(joint_state(1))
+    with pytest.raises(BagWriteError, match=r"run_0\.mcap: the bag is already closed"):
+        writer.write(state, START_NS + 1_000_000, late)
+    with pytest.raises(BagWriteError, match="already closed"):
+        writer.add_topic("/servo/command", TYPE, [RELIABLE])
+    assert (tmp_path / "run" / "run_0.mcap").read_bytes() == closed
+    with BagReader(tmp_path / "run") as reader:
+        assert reader.verify() == 1
+
+
 def test_unwritable_output_is_refused_naming_the_path(tmp_path):
     not_a_folder = tmp_path / "file"
     not_a_folder.write_text("x")

@@ -106,6 +106,7 @@ class McapBagFile:
         `definition` defaults to the full `.msg` text found on this machine (empty if none is
         found, raw bytes still kept).
         """
+        self._refuse_if_closed("add a topic to")
         if type_name not in self._schema_ids:
             if definition is None:
                 try:
@@ -130,6 +131,7 @@ class McapBagFile:
     def write(self, channel_id: int, log_time_ns: int, data: bytes, publish_time_ns: int = 0,
               sequence: int = 0) -> None:
         """Append one serialized message (log time = receive time, as rosbag2 records it)."""
+        self._refuse_if_closed("write to")
         self._writer.add_message(channel_id=channel_id, log_time=log_time_ns, data=data,
                                  publish_time=publish_time_ns or log_time_ns,
                                  sequence=sequence & 0xFFFFFFFF)
@@ -139,6 +141,11 @@ class McapBagFile:
             channel.first_log_time = log_time_ns
         if log_time_ns > channel.last_log_time:
             channel.last_log_time = log_time_ns
+
+    def _refuse_if_closed(self, action: str) -> None:
+        """A closed bag is complete (summary, metadata): a late message would be lost unseen."""
+        if self.closed:
+            raise BagWriteError(f"cannot {action} {self.path}: the bag is already closed")
 
     def counts(self) -> dict[str, int]:
         """Messages written so far, by topic."""
