@@ -143,7 +143,7 @@ class McapBagFile:
             channel.last_log_time = log_time_ns
 
     def _refuse_if_closed(self, action: str) -> None:
-        """A closed bag is complete (summary, metadata): a late message would be lost unseen."""
+        """Raise for a closed bag: it is complete, and a late message would be lost."""
         if self.closed:
             raise BagWriteError(f"cannot {action} {self.path}: the bag is already closed")
 
