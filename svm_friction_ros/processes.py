@@ -108,18 +108,23 @@ class NodeRun:
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = STOP_GRACE) -> int:
         """Send `sig`, then SIGTERM, then SIGKILL to the group, each after a grace period."""
-        for step, grace in ((sig, timeout), (signal.SIGTERM, KILL_GRACE),
+        self.send_signal(sig)
+        return self.wait_stopped(sig, timeout)
+
+    def wait_stopped(self, sig: int, timeout: float) -> int:
+        """Wait `timeout` for the process that was sent `sig`, then escalate as `stop` does."""
+        for step, grace in ((None, timeout), (signal.SIGTERM, KILL_GRACE),
                             (signal.SIGKILL, KILL_GRACE)):
             if not self.alive():
                 break
             if step == signal.SIGKILL:
                 os.killpg(self.proc.pid, signal.SIGKILL)
-            else:
+            elif step is not None:
                 self.proc.send_signal(step)
             try:
                 self.proc.wait(grace)
             except subprocess.TimeoutExpired:
-                print(f"{self.name} did not stop on {signal.Signals(step).name}",
+                print(f"{self.name} did not stop on {signal.Signals(step or sig).name}",
                       file=sys.stderr)
         self._log.close()
         return self.proc.returncode
@@ -132,6 +137,21 @@ class NodeRun:
 
     def tail(self, lines: int = 15) -> str:
         return "\n".join(self.output().splitlines()[-lines:])
+
+
+def stop_all(runs, sig: int = signal.SIGINT, timeout: float = STOP_GRACE) -> None:
+    """
+    Stop several node processes at once: `sig` to each, then each waited for and escalated.
+
+    Their shutdowns (each flushes its publishers, ~0.3 s) overlap instead of adding up; for an
+    end where the order does not matter (a recorder that must get a loop's last samples is
+    stopped after the loop, alone).
+    """
+    for run in runs:
+        run.send_signal(sig)
+    deadline = time.monotonic() + timeout
+    for run in runs:
+        run.wait_stopped(sig, max(deadline - time.monotonic(), 0.1))
 
 
 def compensator_parameters(compensator: str | None, model) -> dict:

@@ -25,7 +25,7 @@ import time
 from .compensators import COMPENSATORS
 from .loop_core import CLOCK_MODES
 from .processes import (compensator_parameters, config_file, CONFIG_FILES, node_executable,
-                        NodeRun, ros_environment)
+                        NodeRun, ros_environment, stop_all)
 
 
 def parse_arguments(argv=None) -> argparse.Namespace:
@@ -144,9 +144,9 @@ def run(args) -> dict:
     except KeyboardInterrupt:
         print("interrupted: stopping the nodes", file=sys.stderr)
     finally:
-        for name in ("plant_node", "controller_node", "recorder_node"):  # the recorder last
-            if name in runs:
-                runs[name].stop()
+        stop_all([runs[name] for name in ("plant_node", "controller_node") if name in runs])
+        if "recorder_node" in runs:     # the recorder last, so it gets the loop's last samples
+            runs["recorder_node"].stop()
     summary = {"system": args.system, "clock_mode": args.clock_mode, "duration": args.duration,
                "real_time_factor": args.real_time_factor, "out": str(out)}
     for name in runs:

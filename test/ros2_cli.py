@@ -147,14 +147,18 @@ class Ros2Process(NodeProcess):
         return not self.exited()
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 15.0) -> int:
-        """
-        SIGINT to the group, SIGKILL to it after `timeout`.
+        """SIGINT to the group, SIGKILL to it after `timeout` (see wait_stopped)."""
+        self.send_signal(sig)
+        return self.wait_stopped(sig, timeout)
 
-        Then SIGKILL to whatever of the group outlived its leader (a node whose `ros2 run` died),
-        and reap the leader.
+    def wait_stopped(self, sig: int, timeout: float) -> int:
+        """
+        Wait `timeout` for the group that was sent `sig`, then SIGKILL it.
+
+        Also whatever of the group outlived its leader (a node whose `ros2 run` died); then reap
+        the leader.
         """
         if self.proc.returncode is None:
-            self.send_signal(sig)
             try:
                 wait_for(self.exited, timeout, interval=0.05, what=f"{self.command} to exit")
             except TimeoutError:

@@ -13,7 +13,7 @@ import random
 import sys
 import time
 
-from svm_friction_ros.processes import NodeRun, ros_environment
+from svm_friction_ros.processes import NodeRun, ros_environment, stop_all
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
@@ -116,8 +116,7 @@ class RosGraph:
         return node
 
     def close(self) -> None:
-        for node in reversed(self.nodes):
-            node.stop()
+        stop_all(self.nodes)
 
 
 def _ros_arg_value(value) -> str:
