@@ -220,16 +220,20 @@ def create_or_report(name: str, node_factory):
 FLUSH_STEP = Duration(seconds=0.01)
 
 
-def flush_publishers(node, executor, timeout: float = 5.0) -> None:
+FLUSH_TIMEOUT = 2.0     # s: four times the slowest flush measured (see flush_publishers)
+
+
+def flush_publishers(node, executor, timeout: float = FLUSH_TIMEOUT) -> None:
     """
     Wait (bounded) until every reliable publisher's samples are acknowledged.
 
     So a reader that fell behind — the recorder on a loaded machine — still gets the end of the
     run. Readers acknowledge (and ask again for lost samples) only on the writer's heartbeat: every
     100 ms in the package's Fast DDS profile, so this takes ~0.3 s (3 s heartbeats, Fast DDS's
-    default, made it 3.2 s: bench/bench_shutdown.py). The deadline is one for all publishers and
-    generous: a reader killed with SIGKILL never acknowledges until its lease ends. The executor
-    keeps turning meanwhile, so the node's services answer until it exits (a blocking wait left a
+    default, made it 3.2 s: bench/bench_shutdown.py; 0.5 s at most at a load average of 6). The
+    deadline is one for all publishers: a reader killed with SIGKILL never acknowledges until its
+    lease ends (20 s), so a node it read from takes the whole deadline to exit. The executor keeps
+    turning meanwhile, so the node's services answer until it exits (a blocking wait left a
     stopping node discovered but silent for up to 5 s: bench/bench_services.py).
     """
     if not rclpy.ok(context=node.context):
