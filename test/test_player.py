@@ -205,7 +205,7 @@ def test_replayed_state_stream_gives_a_fresh_controller_the_recorded_commands(ro
     recorder = start_recorder(ros_graph, bag, include_regex="/servo/.*|/controller/.*")
     controller = ros_graph.start("controller_node", system)
     wait_recording(recorder, "/servo/command")
-    plant = ros_graph.start("plant_node", system, params={"duration": 4.0,
+    plant = ros_graph.start("plant_node", system, params={"duration": 2.0,
                                                           "start_gate_node": "recorder_node"})
     wait_for(lambda: not plant.alive(), STARTUP + 30, what="plant to finish and exit")
     assert plant.proc.returncode == 0

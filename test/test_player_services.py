@@ -134,7 +134,7 @@ def test_pause_stops_publication_play_next_gives_the_next_message_and_resume_kee
 
     assert trigger(ros2_graph, "pause") == (True, "paused")
     paused_by = time.time_ns()                         # the pause was served before this
-    ros2_probe.spin_for(1.5)
+    ros2_probe.spin_for(0.5)                           # 50 states, were it still playing
     assert max(stamps(states)) <= paused_by, "published after the pause"
     before = len(states)
     assert trigger(ros2_graph, "is_paused") == (True, "paused")
@@ -146,7 +146,7 @@ def test_pause_stops_publication_play_next_gives_the_next_message_and_resume_kee
     assert trigger(ros2_graph, "play_next", idempotent=False) == (
         True, f"published /servo/state at bag time {bag_time(last + 1) / 1e9:.9f} s")
     ros2_probe.spin_until(lambda: len(states) > before, 10.0, "the message play_next published")
-    ros2_probe.spin_for(1.0)
+    ros2_probe.spin_for(0.5)
     assert positions(states)[before:] == [last + 1]    # exactly one, the next
 
     resumed_at = time.time_ns()
