@@ -131,6 +131,7 @@ class PlantNode(Node):
         self._publish_ns = [0] * PUBLISH_TIME_RING
         self._watchdog_tripped = False
         self._start_ns = 0
+        self._end_ns = 0                # the loop's end: the rates do not count the exit
         self._stamp_origin_ns = 0
         self._window_start_ns = time.monotonic_ns()
         self._running = True
@@ -461,12 +462,14 @@ class PlantNode(Node):
 
     def run_figures(self) -> dict:
         """Return the whole run's rates and percentiles; the rate is against the wall clock."""
-        elapsed = (time.monotonic_ns() - self._start_ns) * 1e-9 if self._start_ns else 0.0
+        end_ns = self._end_ns or time.monotonic_ns()
+        elapsed = (end_ns - self._start_ns) * 1e-9 if self._start_ns else 0.0
         return LoopStatistics.rates(self.stats.total, elapsed, self._period_ns * 1e-9)
 
     def _finish(self, reason: str, exit_status: int = 0) -> None:
         if self._running:
             self._running = False
+            self._end_ns = time.monotonic_ns()
             self.exit_status = exit_status
             log = self.get_logger()
             (log.error if exit_status else log.info)(reason)
@@ -474,6 +477,7 @@ class PlantNode(Node):
 
     def stop(self) -> None:
         """Stop the sample clock and write the run's figures (after the last window rolled)."""
+        self._end_ns = self._end_ns or time.monotonic_ns()
         self._running = False
         self.stats.roll_window()
         report = self.run_figures()
