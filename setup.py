@@ -33,6 +33,7 @@ setup(
             "recorder_node = svm_friction_ros.nodes.recorder_node:main",
             "player_node = svm_friction_ros.nodes.player_node:main",
             "trainer_node = svm_friction_ros.nodes.trainer_node:main",
+            "loop_container = svm_friction_ros.nodes.loop_container:main",
             # project commands
             "bag_repair = svm_friction_ros.bag.repair:main",
             "servo_loop = svm_friction_ros.servo_loop:main",

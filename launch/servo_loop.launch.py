@@ -5,11 +5,13 @@ The emulated servo loop: plant_node and controller_node, and recorder_node with 
     ros2 launch svm_friction_ros servo_loop.launch.py system:=1 model:=out/model.json
     ros2 launch svm_friction_ros servo_loop.launch.py compensator:=stribeck model:=m.stribeck.json
     ros2 launch svm_friction_ros servo_loop.launch.py system:=2 record:=true bag:=out/run1
+    ros2 launch svm_friction_ros servo_loop.launch.py real_time_factor:=0 one_process:=true
 
 Each node gets its section of the system's parameter file from this package's share
 (config/system1_lugre.yaml for system:=1, config/system2_stribeck.yaml for system:=2, the same
 files `ros2 run ... --ros-args --params-file` takes), with the launch arguments on top, handed
-to launch_ros as one dictionary per node. With namespace:=<ns> the whole loop, its topics and
+to launch_ros as one dictionary per node (one_process:=true: as one file with a section per
+node, for the loop_container that holds both). With namespace:=<ns> the whole loop, its topics and
 the recorder's bag move into <ns> (a controller given use_sim_time follows <ns>/clock, its loop's).
 
 The same graph as the project's own `servo_loop` command (svm_friction_ros/servo_loop.py): a
@@ -19,6 +21,7 @@ run from its start. The
 package's Fast DDS discovery profile is used unless FASTRTPS_DEFAULT_PROFILES_FILE is set.
 """
 import os
+import tempfile
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
@@ -49,6 +52,8 @@ ARGUMENTS = (
                                       "the loop answers)"),
     ("namespace", "", None, "namespace of the loop: its nodes and topics (<ns>/servo/state, ...; "
                             "the recorder records that namespace's topics)"),
+    ("one_process", "false", ["true", "false"],
+     "plant and controller composed in one loop_container process (faster, less CPU)"),
 )
 
 
@@ -76,11 +81,19 @@ def loop_nodes(context):
     controller.update(compensator_parameters(arg["compensator"], arg["model"]))
 
     namespace = arg["namespace"]
-    nodes = [Node(package=PACKAGE, executable="plant_node", name="plant_node", namespace=namespace,
-                  parameters=[plant], output="screen"),
-             Node(package=PACKAGE, executable="controller_node", name="controller_node",
-                  namespace=namespace, parameters=[controller], remappings=[("/clock", "clock")],
-                  output="screen")]
+    if arg["one_process"].lower() == "true":
+        # one file with a section per node: a launch dict would reach both nodes of the process
+        with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as file:
+            yaml.safe_dump({"/**/plant_node": {"ros__parameters": plant},
+                            "/**/controller_node": {"ros__parameters": controller}}, file)
+        nodes = [Node(package=PACKAGE, executable="loop_container", namespace=namespace,
+                      parameters=[file.name], remappings=[("/clock", "clock")], output="screen")]
+    else:
+        nodes = [Node(package=PACKAGE, executable="plant_node", name="plant_node",
+                      namespace=namespace, parameters=[plant], output="screen"),
+                 Node(package=PACKAGE, executable="controller_node", name="controller_node",
+                      namespace=namespace, parameters=[controller],
+                      remappings=[("/clock", "clock")], output="screen")]
     if record:
         recorder = {"realtime_priority": max(priority - 1, 0)}   # below the loop, above the rest
         if arg["bag"]:

@@ -3,13 +3,14 @@ The main command: the emulated servo loop as separate node processes, then a sum
 
 Plain process management, so that it runs without the `ros2` command line too (with it,
 `ros2 launch svm_friction_ros servo_loop.launch.py` starts the same graph): it starts the plant
-and controller (and the recorder, when asked and installed) with
-`--ros-args --params-file config/<system>.yaml`, lets them run, stops them with SIGINT
-(escalating to SIGTERM, then SIGKILL), and prints the RMS tracking error and the loop figures
-that the nodes wrote to their report files.
+and controller (or, with --one-process, both in one `loop_container`; and the recorder, when
+asked and installed) with `--ros-args --params-file config/<system>.yaml`, lets them run, stops
+them with SIGINT (escalating to SIGTERM, then SIGKILL), and prints the RMS tracking error and
+the loop figures that the nodes wrote to their report files.
 
     servo_loop --system 1 --duration 20
     python -m svm_friction_ros.servo_loop --system 2 --real-time-factor 0 --model out/model.json
+    servo_loop --real-time-factor 0 --one-process
 
 Discovery is limited to this host unless --discovery subnet is given.
 """
@@ -46,6 +47,9 @@ def parse_arguments(argv=None) -> argparse.Namespace:
                              "parameter file's pd)")
     parser.add_argument("--compensation-input", choices=("measured", "desired"))
     parser.add_argument("--record", action="store_true", help="also run the recorder node")
+    parser.add_argument("--one-process", action="store_true",
+                        help="plant and controller composed in one process (loop_container): "
+                             "several times faster as fast as possible, less CPU at factor 1")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="logs, reports, bag")
     parser.add_argument("--domain-id", type=int, default=0, help="ROS_DOMAIN_ID (0-101)")
     parser.add_argument("--discovery", choices=("localhost", "subnet"), default="localhost")
@@ -85,8 +89,12 @@ def recorder_priority(args) -> int:
     return max(loop_priority(args) - 1, 0)
 
 
-def node_parameters(args, node: str, report: Path) -> list[str]:
-    """Return the `-p name:=value` overrides on top of the system's parameter file."""
+def node_parameters(args, node: str, report: Path, scoped: bool = False) -> list[str]:
+    """
+    Return the `-p name:=value` overrides on top of the system's parameter file.
+
+    `scoped`: as `-p node:name:=value`, for a process that holds several nodes.
+    """
     values = {"report_file": str(report), "realtime_priority": str(loop_priority(args))}
     if node == "plant_node":
         values.update({"clock_mode": args.clock_mode, "duration": repr(args.duration),
@@ -102,7 +110,34 @@ def node_parameters(args, node: str, report: Path) -> list[str]:
         if target == node:
             name, value = assignment.split(":=", 1)
             values[name] = value
-    return [arg for name, value in values.items() for arg in ("-p", f"{name}:={value}")]
+    prefix = f"{node}:" if scoped else ""
+    return [arg for name, value in values.items() for arg in ("-p", f"{prefix}{name}:={value}")]
+
+
+LOOP_NODES = ("controller_node", "plant_node")
+CONTAINER = "loop_container"
+
+
+def process_arguments(args, out: Path, reports: dict) -> dict[str, list[str]]:
+    """
+    Return each process to start, with its `--ros-args`: recorder, then controller, then plant.
+
+    With --one-process the two loop nodes are one `loop_container`, each node's overrides scoped
+    to it (`-p plant_node:name:=value`).
+    """
+    common = ["--ros-args", "--params-file", str(config_file(args.system))]
+    processes = {}
+    if args.record:
+        processes["recorder_node"] = common + [
+            "-p", f"output:={out / 'bag'}", "-p", f"realtime_priority:={recorder_priority(args)}"]
+    if args.one_process:
+        processes[CONTAINER] = common + [
+            item for name in LOOP_NODES
+            for item in node_parameters(args, name, reports[name], scoped=True)]
+    else:
+        processes.update({name: common + node_parameters(args, name, reports[name])
+                          for name in LOOP_NODES})
+    return processes
 
 
 def run(args) -> dict:
@@ -110,29 +145,18 @@ def run(args) -> dict:
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     env = ros_environment(args.domain_id, args.discovery)
-    params_file = config_file(args.system)
-    names = ["controller_node", "plant_node"]
-    if args.record:
-        if node_executable("recorder_node") is None:
-            raise SystemExit("--record: the recorder_node executable is not installed")
-        names.insert(0, "recorder_node")
-    runs: dict[str, NodeRun] = {}
-    reports = {name: out / f"{name}_report.json" for name in names}
+    reports = {name: out / f"{name}_report.json"
+               for name in ("recorder_node", *LOOP_NODES)[0 if args.record else 1:]}
     for report in reports.values():
         report.unlink(missing_ok=True)
+    runs: dict[str, NodeRun] = {}
     try:
-        for name in names:
+        for name, ros_args in process_arguments(args, out, reports).items():
             executable = node_executable(name)
             if executable is None:
                 raise SystemExit(f"{name} is not installed (pip install -e . or colcon build)")
-            ros_args = ["--ros-args", "--params-file", str(params_file)]
-            if name == "recorder_node":
-                ros_args += ["-p", f"output:={out / 'bag'}",
-                             "-p", f"realtime_priority:={recorder_priority(args)}"]
-            else:
-                ros_args += node_parameters(args, name, reports[name])
             runs[name] = NodeRun(name, [executable, *ros_args], env, out)
-        plant = runs["plant_node"]
+        plant = runs[CONTAINER if args.one_process else "plant_node"]
         # a paced loop runs slower than real time on a loaded machine; allow a generous margin
         deadline = (time.monotonic() + args.duration * (10 if args.clock_mode == "paced" else 1)
                     + 30)
@@ -144,13 +168,14 @@ def run(args) -> dict:
     except KeyboardInterrupt:
         print("interrupted: stopping the nodes", file=sys.stderr)
     finally:
-        stop_all([runs[name] for name in ("plant_node", "controller_node") if name in runs])
+        stop_all([run_ for name, run_ in runs.items() if name != "recorder_node"])
         if "recorder_node" in runs:     # the recorder last, so it gets the loop's last samples
             runs["recorder_node"].stop()
     summary = {"system": args.system, "clock_mode": args.clock_mode, "duration": args.duration,
-               "real_time_factor": args.real_time_factor, "out": str(out)}
-    for name in runs:
-        summary[name] = json.loads(reports[name].read_text()) if reports[name].exists() else {}
+               "real_time_factor": args.real_time_factor, "one_process": args.one_process,
+               "out": str(out)}
+    for name, report in reports.items():
+        summary[name] = json.loads(report.read_text()) if report.exists() else {}
     return summary
 
 
@@ -161,8 +186,9 @@ def print_summary(summary: dict) -> None:
         text = f"{value:.4g}" if isinstance(value, float) else str(value)
         print(f"  {label:<34} {text} {unit}".rstrip())
 
-    print(f"system {summary['system']}, {summary['clock_mode']}, {summary['duration']} s "
-          f"— logs and reports in {summary['out']}")
+    processes = "one process" if summary.get("one_process") else "two processes"
+    print(f"system {summary['system']}, {summary['clock_mode']}, {summary['duration']} s, "
+          f"{processes} — logs and reports in {summary['out']}")
     print("tracking")
     row("RMS position error", controller.get("rms_position_error", math.nan), "rad")
     row("max |position error|", controller.get("max_abs_position_error", math.nan), "rad")

@@ -243,6 +243,16 @@ def test_loop_nodes_refuse_bad_start_parameters_in_one_line(ros_graph, node, par
     assert_refused_at_start(process, f"{node}: cannot start:", says)
 
 
+@pytest.mark.parametrize("params, says", [
+    ({"controller_node:kp": -1.0}, "controller_node: cannot start:"),
+    ({"plant_node:watchdog_timeout": 0.0}, "plant_node: cannot start:"),
+])
+def test_loop_container_refuses_a_bad_parameter_of_either_node_in_one_line(
+        ros_graph, params, says):
+    process = ros_graph.start("loop_container", SYSTEM1, params=params)
+    assert_refused_at_start(process, says, list(params)[0].split(":")[1])
+
+
 def test_recorder_refuses_a_bag_folder_in_proc(ros_graph):
     output = Path("/proc/svm_friction_test_bag")
     recorder = ros_graph.start("recorder_node", params={"output": str(output)})

@@ -190,20 +190,30 @@ def test_bad_plant_parameter_is_rejected_and_the_loop_keeps_running(ros_graph, r
     ros_probe.spin_until(lambda: len(states) > count + 50, 5.0, "plant still publishing")
 
 
-@pytest.mark.parametrize("real_time_factor", [1.0, 0.0])
+@pytest.mark.parametrize("real_time_factor,one_process",
+                         [(1.0, False), (0.0, False), (0.0, True)])
 def test_paced_run_equals_the_offline_simulation_at_every_sample(ros_graph, ros_probe, tmp_path,
-                                                                 real_time_factor):
-    """The default clock: every command fresh, so the run is the offline closed loop exactly."""
+                                                                 real_time_factor, one_process):
+    """
+    The default clock: every command fresh, so the run is the offline closed loop exactly.
+
+    Also with both nodes in one loop_container process.
+    """
     duration = 2.0
     reliable = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
     states = ros_probe.collect(JointState, "/servo/state", reliable)
     for topic in LOOP_TOPICS[1:]:      # the probe is the plant's start gate, like a recorder
         ros_probe.collect(JointState, in_namespace(topic), reliable)
-    ros_graph.start("controller_node", SYSTEM1, params={"use_sim_time": True})
-    plant = ros_graph.start("plant_node", SYSTEM1, params={
-        "duration": duration, "start_gate_node": "test_probe",
-        "real_time_factor": real_time_factor,
-        "report_file": str(tmp_path / "plant.json")})
+    plant_params = {"duration": duration, "start_gate_node": "test_probe",
+                    "real_time_factor": real_time_factor,
+                    "report_file": str(tmp_path / "plant.json")}
+    if one_process:
+        plant = ros_graph.start("loop_container", SYSTEM1, params={
+            "controller_node:use_sim_time": True,
+            **{f"plant_node:{name}": value for name, value in plant_params.items()}})
+    else:
+        ros_graph.start("controller_node", SYSTEM1, params={"use_sim_time": True})
+        plant = ros_graph.start("plant_node", SYSTEM1, params=plant_params)
     n = round(duration / 1e-3)
     ros_probe.spin_until(lambda: len(states) > n, 60.0, f"{n + 1} paced samples")
     wait_for(lambda: not plant.alive(), 10.0, what="plant to stop after its duration")

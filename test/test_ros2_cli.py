@@ -105,6 +105,39 @@ def test_ros2_run_loop_tracks_as_the_offline_simulation(colcon_install, ros2_gra
         (controller_report, offline)
 
 
+def test_ros2_run_loop_container_serves_both_nodes_and_runs_the_offline_loop(
+        colcon_install, ros2_graph, tmp_path):
+    """
+    `ros2 run svm_friction_ros loop_container --ros-args --params-file …`: the loop composed.
+
+    Both nodes are in the graph under their own names and answer `ros2 param get` / `set` from
+    their own sections of the parameter file; a live real-time factor of 0 lets the one process
+    run flat out; on SIGINT both write their reports, and the run is the offline simulation of
+    the same file for the samples it ran.
+    """
+    params = colcon_install.config(CONFIG_FILES[1])
+    reports = {node: tmp_path / f"{node}.json" for node in ("plant_node", "controller_node")}
+    container = ros2_graph.run("loop_container", "--params-file", params,
+                               *(item for node, report in reports.items()
+                                 for item in ("-p", f"{node}:report_file:={report}")))
+    ros2_graph.node_list({"/plant_node", "/controller_node"})
+    assert ros2_graph.concurrently(lambda: ros2_graph.param_get("/plant_node", "system"),
+                                   lambda: ros2_graph.param_get("/controller_node", "kp")) == \
+        ["lugre", "5.0"]
+    assert "Set parameter successful" in ros2_graph.param_set("/plant_node", "real_time_factor",
+                                                              0.0)
+    assert ros2_graph.param_get("/plant_node", "real_time_factor") == "0.0"
+    assert container.stop() == 0, container.output()
+
+    plant_report = json.loads(reports["plant_node"].read_text())
+    controller_report = json.loads(reports["controller_node"].read_text())
+    samples = plant_report["samples_integrated"]
+    assert samples > 1000 and plant_report["command_timeouts"] == 0, plant_report
+    offline = offline_rms_position_error(params, samples * 1e-3)
+    assert controller_report["rms_position_error"] == pytest.approx(offline, rel=0.01), \
+        (controller_report, offline)
+
+
 def test_two_loops_in_namespaces_run_side_by_side_without_crosstalk(colcon_install, ros2_graph,
                                                                     tmp_path):
     """
@@ -257,22 +290,22 @@ def test_ros2_launch_runs_the_loop_and_records_a_bag_from_sample_0(ros2_graph, r
     assert np.sqrt(np.mean(misfit[moving] ** 2)) < 0.05    # N·m: the friction law it saw
 
 
+@pytest.mark.parametrize("one_process", [False, True])
 def test_ros2_launch_arguments_reach_the_nodes_in_a_namespace(colcon_install, ros2_graph,
-                                                              ros2_probe,
-                                                              tmp_path):
+                                                              ros2_probe, tmp_path, one_process):
     """
-    namespace, model and real_time_factor.
+    namespace, model and real_time_factor, with the loop as two processes or one.
 
     The namespaced nodes hold every value of their system's parameter file (`ros2 param dump`), the
     launch arguments on top, and the controller compensates friction with the model while the loop
-    runs.
+    runs. In one loop_container each node gets its own section, not the other's.
     """
     velocity = np.linspace(-1.0, 1.0, 41)
     model = SplineSVR(C=10.0, epsilon=1e-3).fit(velocity,
                                                 0.3 * np.tanh(20 * velocity) + 0.02 * velocity)
     model_path = model.save(tmp_path / "model.json")
     ros2_graph.launch(LAUNCH_FILE, system=2, namespace="rig", model=model_path,
-                      real_time_factor=0.5)
+                      real_time_factor=0.5, one_process=str(one_process).lower())
     with listening(ros2_probe, command="/rig/servo/command",
                    estimate="/rig/controller/friction_estimate") as topics:
         ros2_probe.spin_until(lambda: len(topics["command"]) > 200

@@ -130,42 +130,58 @@ def make_executor(kind: str):
 
 
 def run_node(node_class, args=None, **node_arguments) -> int:
-    """
-    Run a node: init → spin until SIGINT/SIGTERM or `finished` → `stop()` → clean shutdown.
+    """Run one node (see run_nodes); `node_arguments` go to its constructor."""
+    return run_nodes([(node_class.NAME, lambda: node_class(**node_arguments))], args)
 
-    The one lifecycle of every node. A node class has NAME and the end hook `stop()` (write the
-    report, close the bag); optionally `finished` (a Future, for nodes that end on their own),
-    `exit_status`, `executor_kind` (see make_executor; default single_threaded) and
-    `spin_once(executor)` (the plant's own turn, which runs the samples). Returns the exit
-    status: 1 when the node refused to start (the reason on stderr), else its `exit_status`.
-    `node_arguments` go to the node's constructor.
+
+def run_nodes(factories, args=None) -> int:
+    """
+    Run nodes on one executor: init → spin until SIGINT/SIGTERM or one `finished` → `stop()`s.
+
+    The one lifecycle of every node, alone or several in one process (the loop container).
+    `factories` are (name, constructor) pairs; a node has the end hook `stop()` (write the
+    report, close the bag), and optionally `finished` (a Future, for nodes that end on their own),
+    `exit_status`, `executor_kind` (see make_executor; the first node's counts, default
+    single_threaded) and `spin_once(executor)` (the plant's own turn, which runs the samples and
+    turns the executor for every node). Returns the exit status: 1 when a node refused to start
+    (the reason on stderr), else the highest `exit_status`.
 
     Spins with spin_once in a loop rather than spin(): rclpy 7.1's EventsExecutor.spin() does
     not return when the context is shut down (measured: SIGINT leaves it busy-looping), while
     spin_once raises ExternalShutdownException as it should.
     """
     stop = init_stoppable(args)
-    node = create_or_report(node_class.NAME, lambda: node_class(**node_arguments))
-    if node is None:
-        return 1
-    executor = make_executor(getattr(node, "executor_kind", "single_threaded"))
-    executor.add_node(node)
-    finished = getattr(node, "finished", None)
-    turn = getattr(node, "spin_once", None) or (lambda ex: ex.spin_once(timeout_sec=0.05))
+    nodes = []
+    for name, factory in factories:
+        node = create_or_report(name, factory)
+        if node is None:
+            for started in nodes:
+                started.destroy_node()
+            rclpy.try_shutdown()
+            return 1
+        nodes.append(node)
+    executor = make_executor(getattr(nodes[0], "executor_kind", "single_threaded"))
+    for node in nodes:
+        executor.add_node(node)
+    finished = [node.finished for node in nodes if getattr(node, "finished", None) is not None]
+    turns = [node.spin_once for node in nodes if hasattr(node, "spin_once")]
+    turn = turns[0] if turns else (lambda ex: ex.spin_once(timeout_sec=0.05))
     try:
-        while rclpy.ok() and not stop.is_set() and not (finished is not None and finished.done()):
+        while rclpy.ok() and not stop.is_set() and not any(f.done() for f in finished):
             turn(executor)
-        if finished is not None and finished.done():
+        if any(f.done() for f in finished):
             linger(executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.stop()
-        flush_publishers(node, executor)
+        for node in nodes:
+            node.stop()
+        flush_publishers(nodes, executor)
         executor.shutdown()
-        node.destroy_node()
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown()
-    return getattr(node, "exit_status", 0)
+    return max(getattr(node, "exit_status", 0) for node in nodes)
 
 
 LINGER = 0.5
@@ -213,7 +229,6 @@ def create_or_report(name: str, node_factory):
         return node_factory()
     except (ValueError, ParameterException) as error:
         print(f"{name}: cannot start: {error}", file=sys.stderr)
-        rclpy.try_shutdown()
         return None
 
 
@@ -223,9 +238,9 @@ FLUSH_STEP = Duration(seconds=0.01)
 FLUSH_TIMEOUT = 2.0     # s: four times the slowest flush measured (see flush_publishers)
 
 
-def flush_publishers(node, executor, timeout: float = FLUSH_TIMEOUT) -> None:
+def flush_publishers(nodes, executor, timeout: float = FLUSH_TIMEOUT) -> None:
     """
-    Wait (bounded) until every reliable publisher's samples are acknowledged.
+    Wait (bounded) until every reliable publisher of `nodes` has its samples acknowledged.
 
     So a reader that fell behind — the recorder on a loaded machine — still gets the end of the
     run. Readers acknowledge (and ask again for lost samples) only on the writer's heartbeat: every
@@ -236,10 +251,10 @@ def flush_publishers(node, executor, timeout: float = FLUSH_TIMEOUT) -> None:
     turning meanwhile, so the node's services answer until it exits (a blocking wait left a
     stopping node discovered but silent for up to 5 s: bench/bench_services.py).
     """
-    if not rclpy.ok(context=node.context):
+    if not rclpy.ok(context=nodes[0].context):
         return
     deadline = time.monotonic() + timeout
-    pending = list(node.publishers)
+    pending = [publisher for node in nodes for publisher in node.publishers]
     while pending and time.monotonic() < deadline:
         pending = [p for p in pending if not p.wait_for_all_acked(FLUSH_STEP)]
         if pending:
