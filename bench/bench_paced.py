@@ -13,7 +13,8 @@ Three parts, in one invocation, so that every figure sees the same machine:
    normal scheduling and at realtime_priority 50 (SCHED_FIFO; the scheduling policy of both
    processes is read back while they run, so a refusal shows), with and without `recorder_node`
    (the plant then waits for it, start_gate_node; afterwards every bag topic's message count is
-   checked against what plant and controller say they published). Figures from the plant's
+   checked against what plant and controller say they published); and the same loop composed
+   in one `loop_container` process (variants `one_…`). Figures from the plant's
    end-of-run report: achieved rate, real-time factor, time waiting for commands, round trips.
    Variants alternate within each round, in a rotated order per round; ratios are taken against
    the reliable ping-pong of the same round, then the median over rounds is printed.
@@ -83,6 +84,24 @@ VARIANTS = {
     "rtf0_rec": ("paced", "paced rtf 0 + recorder", {"rtf": 0.0, "priority": 0, "record": True}),
     "rtf0_fifo_rec": ("paced", "paced rtf 0, FIFO 50 + recorder",
                       {"rtf": 0.0, "priority": FIFO_PRIORITY, "record": True}),
+    # the same loop composed in one loop_container process
+    "one_rtf1": ("paced", "one process, rtf 1", {"rtf": 1.0, "priority": 0, "record": False,
+                                                 "one_process": True}),
+    "one_rtf1_rec": ("paced", "one process, rtf 1 + recorder",
+                     {"rtf": 1.0, "priority": 0, "record": True, "one_process": True}),
+    "one_rtf1_fifo_rec": ("paced", "one process, rtf 1, FIFO 50 + recorder",
+                          {"rtf": 1.0, "priority": FIFO_PRIORITY, "record": True,
+                           "one_process": True}),
+    "one_rtf0": ("paced", "one process, rtf 0", {"rtf": 0.0, "priority": 0, "record": False,
+                                                 "one_process": True}),
+    "one_rtf0_fifo": ("paced", "one process, rtf 0, FIFO 50",
+                      {"rtf": 0.0, "priority": FIFO_PRIORITY, "record": False,
+                       "one_process": True}),
+    "one_rtf0_rec": ("paced", "one process, rtf 0 + recorder",
+                     {"rtf": 0.0, "priority": 0, "record": True, "one_process": True}),
+    "one_rtf0_fifo_rec": ("paced", "one process, rtf 0, FIFO 50 + recorder",
+                          {"rtf": 0.0, "priority": FIFO_PRIORITY, "record": True,
+                           "one_process": True}),
 }
 BASELINE = "pp_reliable"
 # per profile: rounds, rtf-1 run seconds, rtf-0 run sample seconds, ping-pong seconds, cost scale
@@ -171,15 +190,29 @@ def run_pingpong(settings: dict, seconds: float, env: dict, folder: Path) -> dic
     return result
 
 
-def paced_arguments(node: str, settings: dict, report: Path, duration: float) -> list[str]:
+def paced_overrides(node: str, settings: dict, report: Path, duration: float,
+                    scoped: bool) -> list[str]:
+    """Return a loop node's `-p` overrides (`scoped`: `-p node:name:=value`, for one process)."""
     values = {"report_file": str(report), "realtime_priority": str(settings["priority"])}
     if node == "plant_node":
         values.update(clock_mode="paced", duration=repr(duration),
                       real_time_factor=repr(settings["rtf"]))
         if settings["record"]:
             values["start_gate_node"] = "recorder_node"
-    return ["--ros-args", "--params-file", str(config_file(1)),
-            *[arg for name, value in values.items() for arg in ("-p", f"{name}:={value}")]]
+    prefix = f"{node}:" if scoped else ""
+    return [arg for name, value in values.items() for arg in ("-p", f"{prefix}{name}:={value}")]
+
+
+def loop_processes(settings: dict, reports: dict, duration: float) -> dict[str, list[str]]:
+    """Return the loop's processes and their `--ros-args`: the two nodes, or one container."""
+    common = ["--ros-args", "--params-file", str(config_file(1))]
+    nodes = ("controller_node", "plant_node")
+    if settings.get("one_process"):
+        return {"loop_container": common + [
+            item for node in nodes
+            for item in paced_overrides(node, settings, reports[node], duration, True)]}
+    return {node: common + paced_overrides(node, settings, reports[node], duration, False)
+            for node in nodes}
 
 
 def run_paced(settings: dict, duration: float, env: dict, folder: Path) -> dict:
@@ -187,6 +220,7 @@ def run_paced(settings: dict, duration: float, env: dict, folder: Path) -> dict:
     runs: dict[str, Child] = {}
     reports = {node: folder / f"{node}.json" for node in ("plant_node", "controller_node")}
     schedulers: dict[str, str] = {}
+    loop = loop_processes(settings, reports, duration)
     started = time.monotonic()
     try:
         if settings["record"]:
@@ -194,24 +228,22 @@ def run_paced(settings: dict, duration: float, env: dict, folder: Path) -> dict:
                 node_executable("recorder_node"), "--ros-args", "-p", f"output:={folder / 'bag'}",
                 "-p", f"realtime_priority:={max(settings['priority'] - 1, 0)}"],
                 env, folder)
-        for node in ("controller_node", "plant_node"):
-            runs[node] = Child(node, [node_executable(node),
-                                      *paced_arguments(node, settings, reports[node], duration)],
-                               env, folder)
-        plant = runs["plant_node"]
+        for name, ros_args in loop.items():
+            runs[name] = Child(name, [node_executable(name), *ros_args], env, folder)
+        plant = runs["loop_container" if "loop_container" in loop else "plant_node"]
         rate_floor = 100.0 if settings["rtf"] <= 0 else 1000.0 * settings["rtf"] / 5
         deadline = started + 40 + duration * 1000.0 / rate_floor
         while plant.alive() and time.monotonic() < deadline:
             time.sleep(0.25)
-            for node in ("plant_node", "controller_node"):    # the last reading while alive
-                policy = scheduler_of(runs[node].proc.pid) if runs[node].alive() else "?"
+            for name in loop:                                  # the last reading while alive
+                policy = scheduler_of(runs[name].proc.pid) if runs[name].alive() else "?"
                 if policy != "?":                          # "?": the process has just exited
-                    schedulers[node] = policy
+                    schedulers[name] = policy
         timed_out = plant.alive()
     finally:
-        for node in ("plant_node", "controller_node", "recorder_node"):   # the recorder last
-            if node in runs:
-                runs[node].stop()
+        for name in (*loop, "recorder_node"):              # the recorder last
+            if name in runs:
+                runs[name].stop()
     plant_report = _read_json(reports["plant_node"])
     controller_report = _read_json(reports["controller_node"])
     result = {"plant": plant_report, "controller": controller_report, "schedulers": schedulers,
@@ -733,8 +765,8 @@ def variant_figures(name: str, rounds: list[dict]) -> dict:
             "cpu_controller": _median([row.get("controller", {}).get("cpu_percent")
                                        for row in rows]),
             "lost": lost if VARIANTS[name][2]["record"] else None,
-            "schedulers": sorted({"/".join(row.get("schedulers", {}).get(node, "?")
-                                           for node in ("plant_node", "controller_node"))
+            "schedulers": sorted({"/".join(policy for _, policy
+                                           in sorted(row.get("schedulers", {}).items()))
                                   for row in rows}),
             "priority_refused": any(row.get("priority_refused") for row in rows),
             "failed": sum(1 for p in plants if not p)
@@ -761,7 +793,8 @@ def print_loop_table(names: list[str], figures: dict, rounds: int) -> None:
             continue
         lost = "" if f["lost"] is None else ",".join(
             f"{x:.0f}" if math.isfinite(x) else "?" for x in f["lost"])
-        cpu = f"{f['cpu_plant']:.0f}/{f['cpu_controller']:.0f}"
+        cpu = (f"{f['cpu_plant']:.0f} (both)" if VARIANTS[name][2].get("one_process")
+               else f"{f['cpu_plant']:.0f}/{f['cpu_controller']:.0f}")
         span = f"({low:.0f}–{high:.0f})"
         print(f"{label:<34}{f['rate_median']:>9.0f}{span:>14}{f['ratio']:>7.2f}"
               f"{f['real_time_factor']:>7.3f}{100 * f['wait_fraction']:>8.1f}"
@@ -799,6 +832,13 @@ def print_targets(figures: dict) -> None:
         ("paced rtf 1 + recorder: RTF ≥ 0.95", get("rtf1_rec", "real_time_factor"), 0.95),
         ("paced rtf 0, FIFO 50: ≥ 3000 samples/s", get("rtf0_fifo", "rate_median"), 3000.0),
         ("paced rtf 0: ≥ 1.5 × ping-pong", get("rtf0", "ratio"), 1.5),
+        ("one process, rtf 1, FIFO 50 + recorder: RTF ≥ 0.99",
+         get("one_rtf1_fifo_rec", "real_time_factor"), 0.99),
+        ("one process, rtf 1 + recorder: RTF ≥ 0.95", get("one_rtf1_rec", "real_time_factor"),
+         0.95),
+        ("one process, rtf 0, FIFO 50: ≥ 3000 samples/s", get("one_rtf0_fifo", "rate_median"),
+         3000.0),
+        ("one process, rtf 0: ≥ 1.5 × ping-pong", get("one_rtf0", "ratio"), 1.5),
     ]
     print("\nissue 13 targets (medians)")
     for label, value, target in rows:
