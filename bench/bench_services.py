@@ -14,6 +14,8 @@ every figure is compared with the idle baseline of the same run and the same loa
   paced_rtf0  plant + controller, paced, real_time_factor 0 (as fast as the loop answers)
   realtime    plant + controller, wall-clock 1 kHz deadlines, normal scheduling
   realtime_fifo  (not by default) realtime at SCHED_FIFO 50, as the main command runs it
+  one_rtf1, one_rtf0  (not by default) both nodes in one loop_container process, paced, at
+              real_time_factor 1 and 0
 
 The nodes are the console scripts with `--ros-args --params-file config/system1_lugre.yaml` and
 the main command's overrides (`svm_friction_ros.servo_loop.node_parameters`), on a domain of their
@@ -79,13 +81,21 @@ REPO = Path(__file__).resolve().parent.parent
 ROS2 = Path(sys.prefix) / "bin" / "ros2"
 ROS2_CLI_SETUP = Path(sys.prefix) / "opt" / "ros2-cli" / "setup.bash"
 
-# name: (description, clock_mode, real_time_factor, realtime_priority, nodes talk to each other)
+# name: (description, clock_mode, real_time_factor, realtime_priority, nodes talk to each other,
+#        both nodes in one loop_container process)
 VARIANTS = {
-    "idle": ("plant waiting for a controller + controller with no plant", "paced", 1.0, 0, False),
-    "paced_rtf1": ("paced, real_time_factor 1", "paced", 1.0, 0, True),
-    "paced_rtf0": ("paced, real_time_factor 0 (as fast as possible)", "paced", 0.0, 0, True),
-    "realtime": ("realtime 1 kHz deadlines, normal scheduling", "realtime", 1.0, 0, True),
-    "realtime_fifo": ("realtime 1 kHz deadlines, SCHED_FIFO 50", "realtime", 1.0, 50, True),
+    "idle": ("plant waiting for a controller + controller with no plant", "paced", 1.0, 0, False,
+             False),
+    "paced_rtf1": ("paced, real_time_factor 1", "paced", 1.0, 0, True, False),
+    "paced_rtf0": ("paced, real_time_factor 0 (as fast as possible)", "paced", 0.0, 0, True,
+                   False),
+    "realtime": ("realtime 1 kHz deadlines, normal scheduling", "realtime", 1.0, 0, True, False),
+    "realtime_fifo": ("realtime 1 kHz deadlines, SCHED_FIFO 50", "realtime", 1.0, 50, True,
+                      False),
+    "one_rtf1": ("one loop_container process, paced, real_time_factor 1", "paced", 1.0, 0, True,
+                 True),
+    "one_rtf0": ("one loop_container process, paced, real_time_factor 0", "paced", 0.0, 0, True,
+                 True),
 }
 DEFAULT_VARIANTS = ("idle", "paced_rtf1", "paced_rtf0", "realtime")
 BASELINE = "idle"
@@ -439,17 +449,22 @@ class Bench:
 
 # --- one variant --------------------------------------------------------------------------------
 
-def node_command(variant: str, node: str, report: Path) -> list[str]:
-    """Return what servo_loop would start (servo_loop.node_parameters), runs without an end."""
-    _, clock_mode, factor, priority, _ = VARIANTS[variant]
+def variant_processes(variant: str, reports: dict) -> dict[str, list[str]]:
+    """Return what servo_loop would start (servo_loop.node_parameters), run without an end."""
+    _, clock_mode, factor, priority, connected, one_process = VARIANTS[variant]
     args = Namespace(clock_mode=clock_mode, real_time_factor=factor, realtime_priority=priority,
                      duration=0.0, record=False, model=None, compensation_input=None, param=[])
-    command = [node_executable(node), "--ros-args", "--params-file", str(config_file(1)),
-               *node_parameters(args, node, report)]
-    if not VARIANTS[variant][4] and node == "controller_node":   # a controller with no plant
-        command += ["-r", "/servo/state:=/bench_idle/state", "-r",
-                    "/servo/command:=/bench_idle/command"]
-    return command
+    common = ["--ros-args", "--params-file", str(config_file(1))]
+    if one_process:
+        return {"loop_container": [node_executable("loop_container"), *common, *(
+            item for node in ("controller_node", "plant_node")
+            for item in node_parameters(args, node, reports[node], scoped=True))]}
+    commands = {node: [node_executable(node), *common, *node_parameters(args, node, reports[node])]
+                for node in ("controller_node", "plant_node")}      # the main command's order
+    if not connected:                                              # a controller with no plant
+        commands["controller_node"] += ["-r", "/servo/state:=/bench_idle/state", "-r",
+                                        "/servo/command:=/bench_idle/command"]
+    return commands
 
 
 class StartFailed(RuntimeError):
@@ -468,11 +483,8 @@ class VariantNodes:
         for report in self.reports.values():
             report.unlink(missing_ok=True)
         bench.clear_diagnostics()
-        self.runs = {}
-        for node in ("controller_node", "plant_node"):       # the main command's order
-            self.runs[node] = processes.start_node(f"{node}_{tag}",
-                                                   node_command(variant, node, self.reports[node]),
-                                                   env, folder)
+        self.runs = {name: processes.start_node(f"{name}_{tag}", command, env, folder)
+                     for name, command in variant_processes(variant, self.reports).items()}
         self.watch = NodeWatch(self.runs)
         started = time.monotonic()
         try:
@@ -495,7 +507,7 @@ class VariantNodes:
     def stop(self) -> dict:
         """Stop both (the plant first); their reports and exit statuses."""
         self.watch.close()
-        self.processes.stop_nodes([self.runs[n] for n in ("plant_node", "controller_node")])
+        self.processes.stop_nodes(list(reversed(self.runs.values())))
         final = {node: json.loads(p.read_text()) if p.exists() else {}
                  for node, p in self.reports.items()}
         return {"exit_status": {node: run.proc.returncode for node, run in self.runs.items()},
@@ -734,7 +746,7 @@ def summarize(phases: list[dict], variants: list[str]) -> dict:
             entry["loadavg_1min"] = [min(loads, default=math.nan), max(loads, default=math.nan)]
             entry["cpu_busy_percent"] = median(p["cpu_busy_percent"] for p in group)
             entry["node_cpu_percent"] = {n: median(p["node_cpu_percent"][n] for p in group)
-                                         for n in NODES}
+                                         for n in group[0]["node_cpu_percent"]}
             summary[f"{variant}/{'loaded' if loaded else 'unloaded'}"] = entry
     for key, entry in summary.items():
         base = summary.get(f"{BASELINE}/{key.split('/')[1]}")
@@ -792,7 +804,7 @@ def print_tables(summary: dict, verb_timeout: float, daemon: bool = False) -> No
           f"{'cpu%':>4} {'nodes%':>7} | meets: client cli diag")
     for key, entry in summary.items():
         c, d, m = entry["cli"], entry["diagnostics"], entry.get("meets", {})
-        nodes_cpu = "/".join(f"{entry['node_cpu_percent'][n]:.0f}" for n in NODES)
+        nodes_cpu = "/".join(f"{percent:.0f}" for percent in entry["node_cpu_percent"].values())
         verdict = " ".join(f"{'yes' if m.get(k) else 'NO':>{w}}" for k, w in
                            (("client", 6), ("ros2_param_get", 3), ("diagnostics_1hz", 4)))
         print(f"{key:<22} {c['runs']:>4} {c['failed']:>4} {c['min_s']:>5.2f} "
