@@ -55,7 +55,6 @@ for the other phase. In each phase:
 from __future__ import annotations
 
 import argparse
-from argparse import Namespace
 import json
 import math
 import os
@@ -73,9 +72,9 @@ import time
 import psutil
 
 from bench_common import add_json_argument, BenchRun
+from svm_friction_ros import servo_loop
 from svm_friction_ros.processes import (config_file, node_executable, NodeRun, ros_environment,
                                         sourced_environment)
-from svm_friction_ros.servo_loop import node_parameters
 
 REPO = Path(__file__).resolve().parent.parent
 ROS2 = Path(sys.prefix) / "bin" / "ros2"
@@ -452,14 +451,17 @@ class Bench:
 def variant_processes(variant: str, reports: dict) -> dict[str, list[str]]:
     """Return what servo_loop would start (servo_loop.node_parameters), run without an end."""
     _, clock_mode, factor, priority, connected, one_process = VARIANTS[variant]
-    args = Namespace(clock_mode=clock_mode, real_time_factor=factor, realtime_priority=priority,
-                     duration=0.0, record=False, model=None, compensation_input=None, param=[])
+    args = servo_loop.parse_arguments(["--clock-mode", clock_mode,
+                                       "--real-time-factor", repr(factor),
+                                       "--realtime-priority", str(priority)])
+    args.duration = 0.0                                             # run until stopped
     common = ["--ros-args", "--params-file", str(config_file(1))]
     if one_process:
         return {"loop_container": [node_executable("loop_container"), *common, *(
             item for node in ("controller_node", "plant_node")
-            for item in node_parameters(args, node, reports[node], scoped=True))]}
-    commands = {node: [node_executable(node), *common, *node_parameters(args, node, reports[node])]
+            for item in servo_loop.node_parameters(args, node, reports[node], scoped=True))]}
+    commands = {node: [node_executable(node), *common,
+                       *servo_loop.node_parameters(args, node, reports[node])]
                 for node in ("controller_node", "plant_node")}      # the main command's order
     if not connected:                                              # a controller with no plant
         commands["controller_node"] += ["-r", "/servo/state:=/bench_idle/state", "-r",
