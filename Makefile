@@ -35,8 +35,17 @@ compare: setup
 sweep: setup
 	$(VENV)/bin/sweep_robustness --out out/sweep
 
+# the process tests (marker `ros`, mostly waiting on processes) and the in-process rest run side by
+# side, one per CPU: 7.5 min here instead of 8.8 one after the other; the in-process part's
+# report is printed after the process tests'
 test: setup
-	$(PY) -m pytest
+	@mkdir -p out
+	@$(PY) -m pytest -m "not ros" --basetemp=out/pytest-unit -p no:cacheprovider \
+	    > out/test-unit.log 2>&1 & unit=$$!; \
+	$(PY) -m pytest -m ros -p no:cacheprovider; ros=$$?; \
+	wait $$unit; unit_status=$$?; \
+	echo "=== the tests that start no process (pytest -m 'not ros') ==="; cat out/test-unit.log; \
+	test $$ros -eq 0 -a $$unit_status -eq 0
 
 # the tests that start no process (pytest.ini's `ros` marker): a few minutes
 test-unit: setup

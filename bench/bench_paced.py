@@ -5,7 +5,9 @@ Three parts, in one invocation, so that every figure sees the same machine:
 
 1. **Baseline** — a naive ping-pong of one sensor_msgs/JointState each way between two processes
    (rclpy SingleThreadedExecutor, keep-last depth 10, the reply published from the callback),
-   reliable and best effort, at normal scheduling (and reliable at SCHED_FIFO 50): round trips/s.
+   reliable and best effort, at normal scheduling (and reliable at SCHED_FIFO 50): round trips/s;
+   also on the nodes' EventsExecutor, and with both ends in one process on one EventsExecutor
+   (`pp_one_process`: the ceiling of the composed loop).
 2. **The paced loop** — the real console scripts `plant_node` and `controller_node` with
    `--ros-args --params-file config/system1_lugre.yaml` plus overrides (clock_mode paced,
    duration, real_time_factor, realtime_priority, report_file), as
@@ -72,6 +74,11 @@ VARIANTS = {
                        {"reliability": "best_effort", "priority": 0}),
     "pp_reliable_fifo": ("pingpong", "ping-pong reliable, FIFO 50",
                          {"reliability": "reliable", "priority": FIFO_PRIORITY}),
+    "pp_events": ("pingpong", "ping-pong reliable, EventsExecutor",
+                  {"reliability": "reliable", "priority": 0, "executor": "events"}),
+    "pp_one_process": ("pingpong", "ping-pong in one process, EventsExecutor",
+                       {"reliability": "reliable", "priority": 0, "executor": "events",
+                        "one_process": True}),
     "rtf1": ("paced", "paced rtf 1", {"rtf": 1.0, "priority": 0, "record": False}),
     "rtf1_fifo": ("paced", "paced rtf 1, FIFO 50",
                   {"rtf": 1.0, "priority": FIFO_PRIORITY, "record": False}),
@@ -176,14 +183,17 @@ def run_pingpong(settings: dict, seconds: float, env: dict, folder: Path) -> dic
     folder.mkdir(parents=True, exist_ok=True)
     result_path = folder / "ping.json"
     common = ["--reliability", settings["reliability"], "--priority", str(settings["priority"]),
-              "--seconds", repr(seconds)]
-    pong = Child("pong", own_role("pong", *common), env, folder)
-    ping = Child("ping", own_role("ping", *common, "--result", str(result_path)), env, folder)
+              "--seconds", repr(seconds), "--executor", settings.get("executor", "single")]
+    one_process = settings.get("one_process", False)
+    pong = None if one_process else Child("pong", own_role("pong", *common), env, folder)
+    ping = Child("ping", own_role("ping", *common, "--result", str(result_path),
+                                  *(["--pong-here"] if one_process else [])), env, folder)
     try:
         wait_for(ping, time.monotonic() + seconds + 60)
     finally:
         ping.stop()
-        pong.stop()
+        if pong is not None:
+            pong.stop()
     result = _read_json(result_path)
     if not result:
         result = {"error": ping.log_text()[-400:]}
@@ -308,16 +318,27 @@ def _fifo_all_threads(priority: int) -> str:
     return "fifo"
 
 
+def _executor(kind: str):
+    """Return the naive ping-pong's SingleThreadedExecutor, or the nodes' EventsExecutor."""
+    from svm_friction_ros.nodes.common import make_executor
+    return make_executor("events" if kind == "events" else "single_threaded")
+
+
+def pong_node(rclpy, reliability: str):
+    """Return the node that echoes every ping from its callback."""
+    from sensor_msgs.msg import JointState
+    node = rclpy.create_node("bench_pong")
+    publisher = node.create_publisher(JointState, "/bench/pong", _qos(reliability))
+    node.create_subscription(JointState, "/bench/ping", publisher.publish, _qos(reliability))
+    return node
+
+
 def role_pong(args) -> int:
     stop = Stop()
     rclpy = _ros_init()
-    from rclpy.executors import SingleThreadedExecutor
-    from sensor_msgs.msg import JointState
-    node = rclpy.create_node("bench_pong")
-    publisher = node.create_publisher(JointState, "/bench/pong", _qos(args.reliability))
-    node.create_subscription(JointState, "/bench/ping", publisher.publish, _qos(args.reliability))
+    node = pong_node(rclpy, args.reliability)
     _fifo_all_threads(args.priority)
-    executor = SingleThreadedExecutor()
+    executor = _executor(args.executor)
     executor.add_node(node)
     deadline = time.monotonic() + args.seconds + 60
     while not stop.flag and time.monotonic() < deadline:
@@ -332,11 +353,11 @@ def role_ping(args) -> int:
     """
     Ping: one JointState out, its echo in the callback, then the next.
 
-    A ping is sent again after 100 ms without an echo (a lost best-effort message).
+    A ping is sent again after 100 ms without an echo (a lost best-effort message). With
+    --pong-here the pong node is in this process, on the same executor.
     """
     stop = Stop()
     rclpy = _ros_init()
-    from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
     node = rclpy.create_node("bench_ping")
     publisher = node.create_publisher(JointState, "/bench/ping", _qos(args.reliability))
@@ -359,8 +380,10 @@ def role_ping(args) -> int:
     subscription = node.create_subscription(JointState, "/bench/pong", on_pong,
                                             _qos(args.reliability))
     scheduling = _fifo_all_threads(args.priority)
-    executor = SingleThreadedExecutor()
+    executor = _executor(args.executor)
     executor.add_node(node)
+    if args.pong_here:
+        executor.add_node(pong_node(rclpy, args.reliability))
     give_up = time.monotonic() + 30
     while not stop.flag and (publisher.get_subscription_count() < 1
                              or subscription.get_publisher_count() < 1):
@@ -960,6 +983,8 @@ def parse_arguments(argv=None) -> argparse.Namespace:
                         help=argparse.SUPPRESS)
     parser.add_argument("--reliability", default="reliable", help=argparse.SUPPRESS)
     parser.add_argument("--priority", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--executor", default="single", help=argparse.SUPPRESS)
+    parser.add_argument("--pong-here", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--seconds", type=float, default=5.0, help=argparse.SUPPRESS)
     parser.add_argument("--scale", type=float, default=1.0, help=argparse.SUPPRESS)
     parser.add_argument("--result", help=argparse.SUPPRESS)

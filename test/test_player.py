@@ -231,8 +231,10 @@ def test_replayed_state_stream_gives_a_fresh_controller_the_recorded_commands(ro
     # controller would skip states; every command it does send must equal the recorded one.
     # The player first, the controller after it: the participant that exists first may learn of
     # the other's endpoints seconds late (bench/bench_discovery.py), and the player's wait for
-    # a subscriber is what covers that side; the newcomer learns of the player at once.
-    player = play(ros_graph, bag, include_regex="/servo/state", start_delay=0.3, rate=0.5)
+    # a subscriber is what covers that side; the newcomer learns of the player soon, but not at
+    # once on a loaded machine: with a 0.3 s delay the controller once missed the first 99 states
+    # (and its reference then starts later than the recorded run's), hence 1 s.
+    player = play(ros_graph, bag, include_regex="/servo/state", start_delay=1.0, rate=0.5)
     wait_for(lambda: "playing" in player.output(), STARTUP, what="player up")
     ros_graph.start("controller_node", system)
     ros_probe.spin_until(lambda: not player.alive(), STARTUP + 30, "player to finish")
