@@ -253,6 +253,16 @@ def test_loop_container_refuses_a_bad_parameter_of_either_node_in_one_line(
     assert_refused_at_start(process, says, list(params)[0].split(":")[1])
 
 
+def test_loop_container_says_which_executor_it_runs_when_the_nodes_ask_for_two(ros_graph):
+    container = ros_graph.start("loop_container", SYSTEM1, params={
+        "controller_node:executor": "single_threaded", "plant_node:duration": 0.5,
+        "plant_node:real_time_factor": 0.0})
+    wait_for(lambda: not container.alive(), STARTUP, what="the container to run its 0.5 s")
+    assert container.proc.returncode == 0, container.output()
+    assert ("executor single_threaded is not used: the nodes of this process run on "
+            "plant_node's events") in container.output()
+
+
 def test_recorder_refuses_a_bag_folder_in_proc(ros_graph):
     output = Path("/proc/svm_friction_test_bag")
     recorder = ros_graph.start("recorder_node", params={"output": str(output)})

@@ -141,10 +141,11 @@ def run_nodes(factories, args=None) -> int:
     The one lifecycle of every node, alone or several in one process (the loop container).
     `factories` are (name, constructor) pairs; a node has the end hook `stop()` (write the
     report, close the bag), and optionally `finished` (a Future, for nodes that end on their own),
-    `exit_status`, `executor_kind` (see make_executor; the first node's counts, default
-    single_threaded) and `spin_once(executor)` (the plant's own turn, which runs the samples and
-    turns the executor for every node). Returns the exit status: 1 when a node refused to start
-    (the reason on stderr), else the highest `exit_status`.
+    `exit_status`, `executor_kind` (see make_executor; the first node's counts, another one is
+    said to be unused; default single_threaded) and `spin_once(executor)` (the plant's own
+    turn, which runs the samples and turns the executor for every node). Returns the exit
+    status: 1 when a node refused to start (the reason on stderr), else the highest
+    `exit_status`.
 
     Spins with spin_once in a loop rather than spin(): rclpy 7.1's EventsExecutor.spin() does
     not return when the context is shut down (measured: SIGINT leaves it busy-looping), while
@@ -160,7 +161,12 @@ def run_nodes(factories, args=None) -> int:
             rclpy.try_shutdown()
             return 1
         nodes.append(node)
-    executor = make_executor(getattr(nodes[0], "executor_kind", "single_threaded"))
+    kind = getattr(nodes[0], "executor_kind", "single_threaded")
+    for node in nodes[1:]:
+        if getattr(node, "executor_kind", kind) != kind:
+            node.get_logger().warn(f"executor {node.executor_kind} is not used: the nodes of this "
+                                   f"process run on {nodes[0].get_name()}'s {kind}")
+    executor = make_executor(kind)
     for node in nodes:
         executor.add_node(node)
     finished = [node.finished for node in nodes if getattr(node, "finished", None) is not None]
