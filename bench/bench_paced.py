@@ -67,6 +67,18 @@ PLANT_TOPICS = ("/servo/state", "/servo/friction", "/clock")
 CONTROLLER_TOPICS = ("/servo/command", "/controller/reference", "/controller/error",
                      "/controller/friction_estimate")
 
+
+def paced_variant(rtf: float, fifo: bool = False, record: bool = False,
+                  one_process: bool = False) -> tuple[str, tuple]:
+    """Return a paced loop variant's name (as `one_rtf0_fifo_rec`) and (kind, label, settings)."""
+    name = (("one_" if one_process else "") + f"rtf{rtf:g}" + ("_fifo" if fifo else "")
+            + ("_rec" if record else ""))
+    label = (("one process, " if one_process else "paced ") + f"rtf {rtf:g}"
+             + (f", FIFO {FIFO_PRIORITY}" if fifo else "") + (" + recorder" if record else ""))
+    return name, ("paced", label, {"rtf": rtf, "priority": FIFO_PRIORITY if fifo else 0,
+                                   "record": record, "one_process": one_process})
+
+
 # name: (kind, label, settings)
 VARIANTS = {
     "pp_reliable": ("pingpong", "ping-pong reliable", {"reliability": "reliable", "priority": 0}),
@@ -79,36 +91,13 @@ VARIANTS = {
     "pp_one_process": ("pingpong", "ping-pong in one process, EventsExecutor",
                        {"reliability": "reliable", "priority": 0, "executor": "events",
                         "one_process": True}),
-    "rtf1": ("paced", "paced rtf 1", {"rtf": 1.0, "priority": 0, "record": False}),
-    "rtf1_fifo": ("paced", "paced rtf 1, FIFO 50",
-                  {"rtf": 1.0, "priority": FIFO_PRIORITY, "record": False}),
-    "rtf1_rec": ("paced", "paced rtf 1 + recorder", {"rtf": 1.0, "priority": 0, "record": True}),
-    "rtf1_fifo_rec": ("paced", "paced rtf 1, FIFO 50 + recorder",
-                      {"rtf": 1.0, "priority": FIFO_PRIORITY, "record": True}),
-    "rtf0": ("paced", "paced rtf 0", {"rtf": 0.0, "priority": 0, "record": False}),
-    "rtf0_fifo": ("paced", "paced rtf 0, FIFO 50",
-                  {"rtf": 0.0, "priority": FIFO_PRIORITY, "record": False}),
-    "rtf0_rec": ("paced", "paced rtf 0 + recorder", {"rtf": 0.0, "priority": 0, "record": True}),
-    "rtf0_fifo_rec": ("paced", "paced rtf 0, FIFO 50 + recorder",
-                      {"rtf": 0.0, "priority": FIFO_PRIORITY, "record": True}),
-    # the same loop composed in one loop_container process
-    "one_rtf1": ("paced", "one process, rtf 1", {"rtf": 1.0, "priority": 0, "record": False,
-                                                 "one_process": True}),
-    "one_rtf1_rec": ("paced", "one process, rtf 1 + recorder",
-                     {"rtf": 1.0, "priority": 0, "record": True, "one_process": True}),
-    "one_rtf1_fifo_rec": ("paced", "one process, rtf 1, FIFO 50 + recorder",
-                          {"rtf": 1.0, "priority": FIFO_PRIORITY, "record": True,
-                           "one_process": True}),
-    "one_rtf0": ("paced", "one process, rtf 0", {"rtf": 0.0, "priority": 0, "record": False,
-                                                 "one_process": True}),
-    "one_rtf0_fifo": ("paced", "one process, rtf 0, FIFO 50",
-                      {"rtf": 0.0, "priority": FIFO_PRIORITY, "record": False,
-                       "one_process": True}),
-    "one_rtf0_rec": ("paced", "one process, rtf 0 + recorder",
-                     {"rtf": 0.0, "priority": 0, "record": True, "one_process": True}),
-    "one_rtf0_fifo_rec": ("paced", "one process, rtf 0, FIFO 50 + recorder",
-                          {"rtf": 0.0, "priority": FIFO_PRIORITY, "record": True,
-                           "one_process": True}),
+    # the two-process loop, then the same loop composed in one loop_container process
+    **dict(paced_variant(rtf, fifo, record) for rtf in (1.0, 0.0)
+           for fifo, record in ((False, False), (True, False), (False, True), (True, True))),
+    **dict(paced_variant(rtf, fifo, record, one_process=True)
+           for rtf, fifo, record in ((1.0, False, False), (1.0, False, True), (1.0, True, True),
+                                     (0.0, False, False), (0.0, True, False), (0.0, False, True),
+                                     (0.0, True, True))),
 }
 BASELINE = "pp_reliable"
 # per profile: rounds, rtf-1 run seconds, rtf-0 run sample seconds, ping-pong seconds, cost scale
