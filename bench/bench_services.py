@@ -73,7 +73,7 @@ import psutil
 
 from bench_common import add_json_argument, BenchRun
 from svm_friction_ros import servo_loop
-from svm_friction_ros.processes import (config_file, node_executable, NodeRun, ros_environment,
+from svm_friction_ros.processes import (node_executable, NodeRun, ros_environment,
                                         sourced_environment)
 
 REPO = Path(__file__).resolve().parent.parent
@@ -448,21 +448,16 @@ class Bench:
 
 # --- one variant --------------------------------------------------------------------------------
 
-def variant_processes(variant: str, reports: dict) -> dict[str, list[str]]:
-    """Return what servo_loop would start (servo_loop.node_parameters), run without an end."""
+def variant_processes(variant: str, reports: dict, folder: Path) -> dict[str, list[str]]:
+    """Return what servo_loop starts (servo_loop.process_arguments), run without an end."""
     _, clock_mode, factor, priority, connected, one_process = VARIANTS[variant]
     args = servo_loop.parse_arguments(["--clock-mode", clock_mode,
                                        "--real-time-factor", repr(factor),
-                                       "--realtime-priority", str(priority)])
+                                       "--realtime-priority", str(priority),
+                                       *(["--one-process"] if one_process else [])])
     args.duration = 0.0                                             # run until stopped
-    common = ["--ros-args", "--params-file", str(config_file(1))]
-    if one_process:
-        return {"loop_container": [node_executable("loop_container"), *common, *(
-            item for node in ("controller_node", "plant_node")
-            for item in servo_loop.node_parameters(args, node, reports[node], scoped=True))]}
-    commands = {node: [node_executable(node), *common,
-                       *servo_loop.node_parameters(args, node, reports[node])]
-                for node in ("controller_node", "plant_node")}      # the main command's order
+    commands = {name: [node_executable(name), *ros_args]
+                for name, ros_args in servo_loop.process_arguments(args, folder, reports).items()}
     if not connected:                                              # a controller with no plant
         commands["controller_node"] += ["-r", "/servo/state:=/bench_idle/state", "-r",
                                         "/servo/command:=/bench_idle/command"]
@@ -485,8 +480,9 @@ class VariantNodes:
         for report in self.reports.values():
             report.unlink(missing_ok=True)
         bench.clear_diagnostics()
+        commands = variant_processes(variant, self.reports, folder)
         self.runs = {name: processes.start_node(f"{name}_{tag}", command, env, folder)
-                     for name, command in variant_processes(variant, self.reports).items()}
+                     for name, command in commands.items()}
         self.watch = NodeWatch(self.runs)
         started = time.monotonic()
         try:

@@ -145,8 +145,8 @@ def run(args) -> dict:
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     env = ros_environment(args.domain_id, args.discovery)
-    reports = {name: out / f"{name}_report.json"
-               for name in ("recorder_node", *LOOP_NODES)[0 if args.record else 1:]}
+    nodes = (("recorder_node",) if args.record else ()) + LOOP_NODES
+    reports = {name: out / f"{name}_report.json" for name in nodes}
     for report in reports.values():
         report.unlink(missing_ok=True)
     runs: dict[str, NodeRun] = {}
