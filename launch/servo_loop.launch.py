@@ -1,31 +1,37 @@
 """
 The emulated servo loop: plant_node and controller_node, and recorder_node with record:=true.
 
+Plant and controller are composed in one loop_container process, unless one_process:=false
+(each in a process of its own: the plant as a separate device, at about twice the CPU).
+
     ros2 launch svm_friction_ros servo_loop.launch.py system:=2
     ros2 launch svm_friction_ros servo_loop.launch.py system:=1 model:=out/model.json
     ros2 launch svm_friction_ros servo_loop.launch.py compensator:=stribeck model:=m.stribeck.json
     ros2 launch svm_friction_ros servo_loop.launch.py system:=2 record:=true bag:=out/run1
-    ros2 launch svm_friction_ros servo_loop.launch.py real_time_factor:=0 one_process:=true
+    ros2 launch svm_friction_ros servo_loop.launch.py real_time_factor:=0 one_process:=false
 
 Each node gets its section of the system's parameter file from this package's share
 (config/system1_lugre.yaml for system:=1, config/system2_stribeck.yaml for system:=2, the same
 files `ros2 run ... --ros-args --params-file` takes), with the launch arguments on top, handed
-to launch_ros as one dictionary per node (one_process:=true: as one file with a section per
-node, for the loop_container that holds both). With namespace:=<ns> the whole loop, its topics and
-the recorder's bag move into <ns> (a controller given use_sim_time follows <ns>/clock, its loop's).
+to launch_ros as one file with a section per node for the loop_container that holds both
+(removed at shutdown), or one dictionary per node with one_process:=false. With namespace:=<ns>
+the whole loop, its topics and the recorder's bag move into <ns> (a controller given
+use_sim_time follows <ns>/clock, its loop's).
 
 The same graph as the project's own `servo_loop` command (svm_friction_ros/servo_loop.py): a
 realtime loop runs at SCHED_FIFO priority 50 (refused with a warning where the user may not),
 and a recording plant starts sample 0 only once the recorder subscribes, so the bag holds the
-run from its start. The
-package's Fast DDS discovery profile is used unless FASTRTPS_DEFAULT_PROFILES_FILE is set.
+run from its start. The package's Fast DDS discovery profile is used unless
+FASTRTPS_DEFAULT_PROFILES_FILE is set.
 """
 import os
 import tempfile
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
+from launch.actions import (DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler,
+                            SetEnvironmentVariable)
+from launch.event_handlers import OnShutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 import yaml
@@ -52,8 +58,9 @@ ARGUMENTS = (
                                       "the loop answers)"),
     ("namespace", "", None, "namespace of the loop: its nodes and topics (<ns>/servo/state, ...; "
                             "the recorder records that namespace's topics)"),
-    ("one_process", "false", ["true", "false"],
-     "plant and controller composed in one loop_container process (faster, less CPU)"),
+    ("one_process", "true", ["true", "false"],
+     "plant and controller composed in one loop_container process (false: a process each, "
+     "about twice the CPU)"),
 )
 
 
@@ -87,7 +94,9 @@ def loop_nodes(context):
             yaml.safe_dump({"/**/plant_node": {"ros__parameters": plant},
                             "/**/controller_node": {"ros__parameters": controller}}, file)
         nodes = [Node(package=PACKAGE, executable="loop_container", namespace=namespace,
-                      parameters=[file.name], remappings=[("/clock", "clock")], output="screen")]
+                      parameters=[file.name], remappings=[("/clock", "clock")], output="screen"),
+                 RegisterEventHandler(OnShutdown(on_shutdown=[OpaqueFunction(
+                     function=lambda _context, path=file.name: os.unlink(path))]))]
     else:
         nodes = [Node(package=PACKAGE, executable="plant_node", name="plant_node",
                       namespace=namespace, parameters=[plant], output="screen"),

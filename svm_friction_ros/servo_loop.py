@@ -1,16 +1,17 @@
 """
-The main command: the emulated servo loop as separate node processes, then a summary.
+The main command: the emulated servo loop as node processes, then a summary.
 
 Plain process management, so that it runs without the `ros2` command line too (with it,
-`ros2 launch svm_friction_ros servo_loop.launch.py` starts the same graph): it starts the plant
-and controller (or, with --one-process, both in one `loop_container`; and the recorder, when
-asked and installed) with `--ros-args --params-file config/<system>.yaml`, lets them run, stops
-them with SIGINT (escalating to SIGTERM, then SIGKILL), and prints the RMS tracking error and
-the loop figures that the nodes wrote to their report files.
+`ros2 launch svm_friction_ros servo_loop.launch.py` starts the same graph): it starts plant and
+controller composed in one `loop_container` (with --two-processes, each in a process of its own;
+and the recorder, when asked and installed) with `--ros-args --params-file
+config/<system>.yaml`, lets them run, stops them with SIGINT (escalating to SIGTERM, then
+SIGKILL), and prints the RMS tracking error and the loop figures that the nodes wrote to their
+report files.
 
     servo_loop --system 1 --duration 20
     python -m svm_friction_ros.servo_loop --system 2 --real-time-factor 0 --model out/model.json
-    servo_loop --real-time-factor 0 --one-process
+    servo_loop --two-processes
 
 Discovery is limited to this host unless --discovery subnet is given.
 """
@@ -47,9 +48,10 @@ def parse_arguments(argv=None) -> argparse.Namespace:
                              "parameter file's pd)")
     parser.add_argument("--compensation-input", choices=("measured", "desired"))
     parser.add_argument("--record", action="store_true", help="also run the recorder node")
-    parser.add_argument("--one-process", action="store_true",
-                        help="plant and controller composed in one process (loop_container): "
-                             "several times faster as fast as possible, less CPU at factor 1")
+    parser.add_argument("--two-processes", action="store_true",
+                        help="plant and controller each in a process of its own (the plant as a "
+                             "separate device) instead of composed in one loop_container; about "
+                             "twice the CPU, which slows everything else on a busy machine")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="logs, reports, bag")
     parser.add_argument("--domain-id", type=int, default=0, help="ROS_DOMAIN_ID (0-101)")
     parser.add_argument("--discovery", choices=("localhost", "subnet"), default="localhost")
@@ -122,15 +124,15 @@ def process_arguments(args, out: Path, reports: dict) -> dict[str, list[str]]:
     """
     Return each process to start, with its `--ros-args`: recorder, then controller, then plant.
 
-    With --one-process the two loop nodes are one `loop_container`, each node's overrides scoped
-    to it (`-p plant_node:name:=value`).
+    The two loop nodes are one `loop_container`, each node's overrides scoped to it (`-p
+    plant_node:name:=value`), unless --two-processes.
     """
     common = ["--ros-args", "--params-file", str(config_file(args.system))]
     processes = {}
     if args.record:
         processes["recorder_node"] = common + [
             "-p", f"output:={out / 'bag'}", "-p", f"realtime_priority:={recorder_priority(args)}"]
-    if args.one_process:
+    if not args.two_processes:
         processes[CONTAINER] = common + [
             item for name in LOOP_NODES
             for item in node_parameters(args, name, reports[name], scoped=True)]
@@ -156,7 +158,7 @@ def run(args) -> dict:
             if executable is None:
                 raise SystemExit(f"{name} is not installed (pip install -e . or colcon build)")
             runs[name] = NodeRun(name, [executable, *ros_args], env, out)
-        plant = runs[CONTAINER if args.one_process else "plant_node"]
+        plant = runs["plant_node" if args.two_processes else CONTAINER]
         # a paced loop runs slower than real time on a loaded machine; allow a generous margin
         deadline = (time.monotonic() + args.duration * (10 if args.clock_mode == "paced" else 1)
                     + 30)
@@ -172,7 +174,7 @@ def run(args) -> dict:
         if "recorder_node" in runs:     # the recorder last, so it gets the loop's last samples
             runs["recorder_node"].stop()
     summary = {"system": args.system, "clock_mode": args.clock_mode, "duration": args.duration,
-               "real_time_factor": args.real_time_factor, "one_process": args.one_process,
+               "real_time_factor": args.real_time_factor, "one_process": not args.two_processes,
                "out": str(out)}
     for name, report in reports.items():
         summary[name] = json.loads(report.read_text()) if report.exists() else {}
@@ -214,9 +216,13 @@ def print_summary(summary: dict) -> None:
             "µs")
         row("command timeouts (zero torque)", plant.get("command_timeouts", 0))
     row("bad commands", plant.get("bad_commands", 0))
-    row("CPU plant / controller",
-        "{:.0f} % / {:.0f} %".format(plant.get("cpu_percent", math.nan),
-                                     controller.get("cpu_percent", math.nan)))
+    if summary.get("one_process"):
+        row("CPU (both nodes, one process)", "{:.0f}".format(plant.get("cpu_percent", math.nan)),
+            "%")
+    else:
+        row("CPU plant / controller",
+            "{:.0f} % / {:.0f} %".format(plant.get("cpu_percent", math.nan),
+                                         controller.get("cpu_percent", math.nan)))
     for warning in loop_warnings(summary):
         print(f"warning: {warning}")
 

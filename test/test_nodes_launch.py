@@ -16,12 +16,14 @@ def test_main_command_runs_the_loop_and_prints_the_summary(tmp_path, one_process
     result = subprocess.run(
         [sys.executable, "-m", "svm_friction_ros.servo_loop", "--system", "2", "--duration", "2",
          "--real-time-factor", "0", "--domain-id", str(free_domain_id()), "--out", str(out),
-         *(["--one-process"] if one_process else [])],
+         *([] if one_process else ["--two-processes"])],
         capture_output=True, text=True, timeout=180)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "RMS position error" in result.stdout and "samples integrated" in result.stdout
     assert ("one process" if one_process else "two processes") in result.stdout
     assert (out / "loop_container.log").exists() == one_process
+    cpu_line = "CPU (both nodes, one process)" if one_process else "CPU plant / controller"
+    assert cpu_line in result.stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["plant_node"]["samples_integrated"] == 2000
     assert summary["controller_node"]["commands_published"] >= 2000

@@ -183,15 +183,20 @@ def test_two_loops_in_namespaces_run_side_by_side_without_crosstalk(colcon_insta
         np.testing.assert_allclose(recorded.torque[:samples], offline.torque, rtol=0, atol=1e-9)
 
 
-@pytest.fixture(scope="module")
-def running_loop(colcon_install, tmp_path_factory):
-    """System 1 started with the README's two `ros2 run` lines, and a probe on its domain."""
+@pytest.fixture(scope="module", params=["loop_container", "plant_node + controller_node"])
+def running_loop(colcon_install, tmp_path_factory, request):
+    """
+    System 1 started with the README's `ros2 run` lines, and a probe on its domain.
+
+    The loop composed in one process (`ros2 run … loop_container`), and the plant and controller
+    in a process each (the README's two lines of the plant as a separate process).
+    """
     graph = Ros2Graph(colcon_install, tmp_path_factory.mktemp("ros2_run_loop"), daemon=True)
     probe = RosProbe(graph, "cli_loop_probe")
     try:
         params = colcon_install.config(CONFIG_FILES[1])
-        graph.run("plant_node", "--params-file", params)
-        graph.run("controller_node", "--params-file", params)
+        for executable in request.param.split(" + "):
+            graph.run(executable, "--params-file", params)
         with listening(probe, command="/servo/command") as topics:
             probe.spin_until(lambda: len(topics["command"]) > 200, STARTUP, "commands flowing")
         yield graph, probe
@@ -298,14 +303,18 @@ def test_ros2_launch_arguments_reach_the_nodes_in_a_namespace(colcon_install, ro
 
     The namespaced nodes hold every value of their system's parameter file (`ros2 param dump`), the
     launch arguments on top, and the controller compensates friction with the model while the loop
-    runs. In one loop_container each node gets its own section, not the other's.
+    runs. In one loop_container each node gets its own section, not the other's, from a parameter
+    file that is removed when the launch ends.
     """
     velocity = np.linspace(-1.0, 1.0, 41)
     model = SplineSVR(C=10.0, epsilon=1e-3).fit(velocity,
                                                 0.3 * np.tanh(20 * velocity) + 0.02 * velocity)
     model_path = model.save(tmp_path / "model.json")
-    ros2_graph.launch(LAUNCH_FILE, system=2, namespace="rig", model=model_path,
-                      real_time_factor=0.5, one_process=str(one_process).lower())
+    launch_tmp = tmp_path / "launch_tmp"
+    launch_tmp.mkdir()
+    ros2_graph.env["TMPDIR"] = str(launch_tmp)
+    launch = ros2_graph.launch(LAUNCH_FILE, system=2, namespace="rig", model=model_path,
+                               real_time_factor=0.5, one_process=str(one_process).lower())
     with listening(ros2_probe, command="/rig/servo/command",
                    estimate="/rig/controller/friction_estimate") as topics:
         ros2_probe.spin_until(lambda: len(topics["command"]) > 200
@@ -326,3 +335,8 @@ def test_ros2_launch_arguments_reach_the_nodes_in_a_namespace(colcon_install, ro
     for node, dump in zip(names, dumps):
         dumped = flattened(dump)
         assert {name: dumped.get(name) for name in expected[node]} == expected[node], node
+
+    container_files = sorted(launch_tmp.glob("*.yaml"))
+    assert len(container_files) == (1 if one_process else 0), container_files
+    launch.stop()
+    assert not [path for path in container_files if path.exists()]

@@ -84,18 +84,17 @@ def test_main_command_limits_discovery_to_this_host_and_uses_the_domain_id_asked
     probe = RosProbe(graph, "security_probe")
     try:
         def node_environments():
-            children = psutil.Process(launch.pid).children()
+            """Return the environment of the main command's node process, loop_container."""
             found = {}
-            for child in children:
+            for child in psutil.Process(launch.pid).children():
                 try:
-                    cmd = " ".join(child.cmdline())
-                    for name in ("plant_node", "controller_node"):
-                        if name in cmd:
-                            found[name] = child.environ()
+                    programs = {Path(arg).name for arg in child.cmdline()[:2]}
+                    if "loop_container" in programs:
+                        found["loop_container"] = child.environ()
                 except psutil.Error:
                     pass
-            return found if len(found) == 2 else None
-        environments = wait_for(node_environments, 30.0, what="the main command's node processes")
+            return found or None
+        environments = wait_for(node_environments, 30.0, what="the main command's node process")
         for name, environment in environments.items():
             assert environment["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST", name
             assert environment["ROS_DOMAIN_ID"] == str(domain), name
