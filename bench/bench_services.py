@@ -9,13 +9,15 @@ One invocation measures, in rounds that alternate the variants (the 2-core machi
 every figure is compared with the idle baseline of the same run and the same load):
 
   idle        plant_node waiting for a controller (paced, none connects: it only serves its
-              executor) + controller_node with no plant (its loop topics remapped to nothing)
-  paced_rtf1  plant + controller, paced, real_time_factor 1 (the default mode)
-  paced_rtf0  plant + controller, paced, real_time_factor 0 (as fast as the loop answers)
-  realtime    plant + controller, wall-clock 1 kHz deadlines, normal scheduling
+              executor) + controller_node with no plant (its loop topics remapped to nothing),
+              two processes
+  paced_rtf1  the loop as the main command runs it (plant + controller in one loop_container),
+              paced, real_time_factor 1 (the default mode)
+  paced_rtf0  paced, real_time_factor 0 (as fast as the loop answers)
+  realtime    wall-clock 1 kHz deadlines, normal scheduling
   realtime_fifo  (not by default) realtime at SCHED_FIFO 50, as the main command runs it
-  one_rtf1, one_rtf0  (not by default) both nodes in one loop_container process, paced, at
-              real_time_factor 1 and 0
+  two_<mode>  the same with plant and controller in two processes (servo_loop --two-processes);
+              two_paced_rtf1 by default, the others not
 
 The nodes are the console scripts with `--ros-args --params-file config/system1_lugre.yaml` and
 the main command's overrides (`svm_friction_ros.servo_loop.node_parameters`), on a domain of their
@@ -80,23 +82,24 @@ REPO = Path(__file__).resolve().parent.parent
 ROS2 = Path(sys.prefix) / "bin" / "ros2"
 ROS2_CLI_SETUP = Path(sys.prefix) / "opt" / "ros2-cli" / "setup.bash"
 
+# mode: (description, clock_mode, real_time_factor, realtime_priority)
+LOOP_MODES = {
+    "paced_rtf1": ("paced, real_time_factor 1", "paced", 1.0, 0),
+    "paced_rtf0": ("paced, real_time_factor 0 (as fast as possible)", "paced", 0.0, 0),
+    "realtime": ("realtime 1 kHz deadlines, normal scheduling", "realtime", 1.0, 0),
+    "realtime_fifo": ("realtime 1 kHz deadlines, SCHED_FIFO 50", "realtime", 1.0, 50),
+}
 # name: (description, clock_mode, real_time_factor, realtime_priority, nodes talk to each other,
-#        both nodes in one loop_container process)
+#        plant and controller in two processes)
 VARIANTS = {
     "idle": ("plant waiting for a controller + controller with no plant", "paced", 1.0, 0, False,
-             False),
-    "paced_rtf1": ("paced, real_time_factor 1", "paced", 1.0, 0, True, False),
-    "paced_rtf0": ("paced, real_time_factor 0 (as fast as possible)", "paced", 0.0, 0, True,
-                   False),
-    "realtime": ("realtime 1 kHz deadlines, normal scheduling", "realtime", 1.0, 0, True, False),
-    "realtime_fifo": ("realtime 1 kHz deadlines, SCHED_FIFO 50", "realtime", 1.0, 50, True,
-                      False),
-    "one_rtf1": ("one loop_container process, paced, real_time_factor 1", "paced", 1.0, 0, True,
-                 True),
-    "one_rtf0": ("one loop_container process, paced, real_time_factor 0", "paced", 0.0, 0, True,
-                 True),
+             True),
+    **{mode: (f"one process, {text}", *settings, True, False)
+       for mode, (text, *settings) in LOOP_MODES.items()},
+    **{f"two_{mode}": (f"two processes, {text}", *settings, True, True)
+       for mode, (text, *settings) in LOOP_MODES.items()},
 }
-DEFAULT_VARIANTS = ("idle", "paced_rtf1", "paced_rtf0", "realtime")
+DEFAULT_VARIANTS = ("idle", "paced_rtf1", "paced_rtf0", "realtime", "two_paced_rtf1")
 BASELINE = "idle"
 NODES = ("plant_node", "controller_node")
 QUERY = {"plant_node": "watchdog_timeout", "controller_node": "kp"}   # one parameter each
@@ -108,6 +111,10 @@ CLI_TIMEOUT = 30.0                     # s for one `ros2 param get` (it has no c
 LATE = 1.0                             # s: an answer later than this breaks the requirement
 P99_LIMIT = 0.2                        # s
 CLI_MARGIN = 0.2                       # s over the idle node's median
+# rclpy's Client.wait_for_service polls every 0.25 s: a verb run that slept more than half a poll
+# longer than the quietest run of the bench waited for discovery (see discovery_delayed)
+DISCOVERY_POLL = 0.25
+MIN_UNDELAYED = 3                      # runs without a discovery wait, to judge a cell by
 PLANT_STATUS = "plant_node: loop"
 
 
@@ -450,11 +457,11 @@ class Bench:
 
 def variant_processes(variant: str, reports: dict, folder: Path) -> dict[str, list[str]]:
     """Return what servo_loop starts (servo_loop.process_arguments), run without an end."""
-    _, clock_mode, factor, priority, connected, one_process = VARIANTS[variant]
+    _, clock_mode, factor, priority, connected, two_processes = VARIANTS[variant]
     args = servo_loop.parse_arguments(["--clock-mode", clock_mode,
                                        "--real-time-factor", repr(factor),
                                        "--realtime-priority", str(priority),
-                                       *(["--one-process"] if one_process else [])])
+                                       *(["--two-processes"] if two_processes else [])])
     args.duration = 0.0                                             # run until stopped
     commands = {name: [node_executable(name), *ros_args]
                 for name, ros_args in servo_loop.process_arguments(args, folder, reports).items()}
@@ -673,6 +680,25 @@ def median(values) -> float:
     return statistics.median(values) if values else math.nan
 
 
+def slept(run: dict) -> float:
+    """Return the time the verb's main thread neither ran nor waited for a CPU."""
+    return run["seconds"] - run["main_thread_cpu_s"] - run["main_thread_runqueue_s"]
+
+
+def discovery_delayed(runs: list[dict]) -> list[bool]:
+    """
+    Return, per run, whether the verb waited for discovery beyond its fixed 0.5 s spin.
+
+    The verb sleeps its 0.5 s discovery spin, then polls `wait_for_services` every 0.25 s until
+    the node's services are discovered; measured here (the verb's phases timed, against an idle
+    node too, with and without the package's Fast DDS profile), about half the runs wait 0.25-2.5 s
+    there, the rest not at all. A run that slept more than half a poll longer than the quietest run
+    of the bench waited; the others are the ones whose time says what the CPU cost them.
+    """
+    quietest = min(slept(run) for run in runs)
+    return [slept(run) > quietest + DISCOVERY_POLL / 2 for run in runs]
+
+
 def summarize(phases: list[dict], variants: list[str]) -> dict:
     """
     Pool each (variant, load) over the rounds.
@@ -681,6 +707,8 @@ def summarize(phases: list[dict], variants: list[str]) -> dict:
     node's exit are pooled as far as they went; the exits are listed with the entry.
     """
     summary = {}
+    every_good = [c for p in phases for c in p.get("cli", []) if c["ok"]]
+    delayed = dict(zip(map(id, every_good), discovery_delayed(every_good))) if every_good else {}
     for variant in variants:
         for loaded in (False, True):
             every = [p for p in phases if p["variant"] == variant and p.get("loaded") == loaded]
@@ -728,9 +756,9 @@ def summarize(phases: list[dict], variants: list[str]) -> dict:
                 "max_s": max((c["seconds"] for c in good), default=math.nan),
                 "cpu_median_s": median(c["cpu_seconds"] for c in good),
                 "main_thread_runqueue_median_s": median(c["main_thread_runqueue_s"] for c in good),
-                "main_thread_slept_median_s": median(
-                    c["seconds"] - c["main_thread_cpu_s"] - c["main_thread_runqueue_s"]
-                    for c in good),
+                "main_thread_slept_median_s": median(slept(c) for c in good),
+                "undelayed_runs": sum(1 for c in good if not delayed[id(c)]),
+                "undelayed_median_s": median(c["seconds"] for c in good if not delayed[id(c)]),
                 "failures": [f"{c['output']} ({c['seconds']:.1f} s)" for c in cli if not c["ok"]]}
             diag = [p["diagnostics"] for p in group]
             entry["diagnostics"] = {
@@ -756,6 +784,8 @@ def summarize(phases: list[dict], variants: list[str]) -> dict:
         entry["cli"]["median_minus_idle_s"] = entry["cli"]["median_s"] - base["cli"]["median_s"]
         entry["cli"]["median_vs_idle"] = entry["cli"]["median_s"] / base["cli"]["median_s"]
         entry["cli"]["min_minus_idle_s"] = entry["cli"]["min_s"] - base["cli"]["min_s"]
+        entry["cli"]["undelayed_median_minus_idle_s"] = (entry["cli"]["undelayed_median_s"]
+                                                         - base["cli"]["undelayed_median_s"])
         entry["meets"] = meets(entry)
     return summary
 
@@ -765,8 +795,8 @@ def meets(entry: dict) -> dict:
     up = not entry["exits"]
     client = up and all(n["p99_s"] <= P99_LIMIT and n["max_s"] <= LATE and not n["given_up"]
                         and n["answered"] > 0 for n in entry["nodes"].values())
-    cli = up and entry["cli"]["runs"] > 0 and not entry["cli"]["failed"] \
-        and entry["cli"]["median_minus_idle_s"] <= CLI_MARGIN
+    cli = up and entry["cli"]["undelayed_runs"] >= MIN_UNDELAYED and not entry["cli"]["failed"] \
+        and entry["cli"]["undelayed_median_minus_idle_s"] <= CLI_MARGIN
     diag = up and entry["diagnostics"]["gap_max_s"] < 2.0 and entry["diagnostics"]["received"] > 0
     return {"client": client, "ros2_param_get": cli, "diagnostics_1hz": diag}
 
@@ -792,12 +822,15 @@ def print_tables(summary: dict, verb_timeout: float, daemon: bool = False) -> No
     print(f"\n(b) `ros2 param get{'' if daemon else ' --no-daemon'}{verb} /plant_node "
           "watchdog_timeout` [s]: wall time of the runs that printed the value (min, median, "
           "max), the verb's CPU time, its main thread's run-queue wait and sleep (medians), min "
-          "and median vs idle under the same load, median ratio; (c) plant /diagnostics: "
+          "and median vs idle under the same load, median ratio; the runs that did not wait "
+          "for discovery (undel: how many; Δundel: their median vs idle's, the figure the "
+          "requirement is judged by); (c) plant /diagnostics: "
           "messages, largest gap by arrival and by stamp [s] (up to a node's error line), not-OK "
           "statuses; the loop's samples/s; 1-min load average; machine CPU busy %; "
           "plant/controller CPU %")
     print(f"{'variant/load':<22} {'runs':>4} {'fail':>4} {'min':>5} {'median':>6} {'max':>6} "
-          f"{'cpu':>5} {'runq':>5} {'slept':>5} {'Δmin':>6} {'Δmed':>6} {'ratio':>5} | "
+          f"{'cpu':>5} {'runq':>5} {'slept':>5} {'Δmin':>6} {'Δmed':>6} {'ratio':>5} "
+          f"{'undel':>5} {'Δundel':>6} | "
           f"{'diag':>4} {'gap':>6} {'stamp':>6} {'!ok':>3} | {'samples/s':>9} {'load1':>9} "
           f"{'cpu%':>4} {'nodes%':>7} | meets: client cli diag")
     for key, entry in summary.items():
@@ -811,7 +844,8 @@ def print_tables(summary: dict, verb_timeout: float, daemon: bool = False) -> No
               f"{c['main_thread_slept_median_s']:>5.2f} "
               f"{c.get('min_minus_idle_s', math.nan):>+6.2f} "
               f"{c.get('median_minus_idle_s', math.nan):>+6.2f} "
-              f"{c.get('median_vs_idle', math.nan):>5.2f} | {d['received']:>4} "
+              f"{c.get('median_vs_idle', math.nan):>5.2f} {c['undelayed_runs']:>5} "
+              f"{c.get('undelayed_median_minus_idle_s', math.nan):>+6.2f} | {d['received']:>4} "
               f"{d['gap_max_s']:>6.2f} {d['stamp_gap_max_s']:>6.2f} {d['not_ok']:>3} | "
               f"{d['loop_samples_per_s']:>9.0f} "
               f"{entry['loadavg_1min'][0]:>4.1f}-{entry['loadavg_1min'][1]:<4.1f} "
