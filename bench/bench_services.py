@@ -41,9 +41,12 @@ for the other phase. In each phase:
       default of 1 s that was about half the runs here, against the idle node too), its
       CPU time, its main thread's run-queue wait and sleep (what is neither: the verb's two fixed
       0.5 s discovery spins, waiting for discovery and for the answer), and the difference to
-      the idle baseline under the same load, of the medians and of the minima (the verb's time
-      came out bimodal here, against the idle node too: ~1.6-3.3 s or ~4.4-8 s, so with a few
-      runs the median says mostly which mode dominated; the minimum is the steadier figure). The
+      the idle baseline under the same load, of the medians and of the minima. The verb's time
+      is bimodal, against the idle node too: in about half the runs its `wait_for_services`
+      polls 0.25-2.5 s longer for the node's services to be discovered (timed phase by phase, with
+      and without the package's Fast DDS profile, UDP only too), so the median says mostly which
+      mode dominated. The requirement is judged by the runs that did not wait
+      (`discovery_delayed`): their median against the idle node's, under the same load. The
       verb has no timeout on the call itself: a node that is discovered and then never answers
       keeps it waiting (killed after 30 s here);
   (c) /diagnostics of plant_node (received by a second node of this process, spun in its own
