@@ -108,34 +108,41 @@ def stability_report(mass: float, epsilon: float, max_acceleration: float,
 
 
 def sampled_loop_spectral_radius(mass: float, kp: float, kd: float, period: float,
-                                 delay_samples: int = 0) -> float:
+                                 delay_samples: int = 0, ki: float = 0.0) -> float:
     """
-    Spectral radius of the sampled PD loop on the inertia m·ẍ = u.
+    Spectral radius of the sampled PD (or PID) loop on the inertia m·ẍ = u.
 
     The torque held over each sample (ZOH) and applied `delay_samples` samples late (0: the
     command answers the state of the sample it is applied after, as in the paced loop and fresh
     realtime commands). Below 1 the loop is stable; (19)-(20) only bound the gains from below, this
-    bounds them from above — for delay 0 exactly kd < 2m/T and kp < 2·kd/T (Jury). Friction, which
-    only dissipates, is left out.
+    bounds them from above — for PD and delay 0 exactly kd < 2m/T and kp < 2·kd/T (Jury). `ki`:
+    the PID's integral as PIDController runs it, I_k = I_{k−1} + T·e_k, u_k = −kp·e_k − kd·ė_k −
+    ki·I_k (the clamp left out: it only acts on large errors). Friction, which only dissipates,
+    is left out.
     """
     for name, value in (("mass", mass), ("period", period)):
         positive(name, value)
     checked_number("kp", kp)
     checked_number("kd", kd)
+    checked_number("ki", ki)
     if delay_samples < 0:
         raise ValueError(f"delay_samples must be >= 0, got {delay_samples}")
     T, m, d = float(period), float(mass), int(delay_samples)
-    phi = np.array([[1.0, T], [0.0, 1.0]])              # (x, ẋ) over one sample
+    # state (x, ẋ[, I_{k−1}], u_{k−1}, …, u_{k−d}); the reference does not move the poles
+    phi = np.array([[1.0, T], [0.0, 1.0]])               # (x, ẋ) over one sample
     gamma = np.array([T * T / (2.0 * m), T / m])         # response to a held unit torque
-    gain = np.array([kp, kd])
-    # state (x, ẋ, u_{k-1}, …, u_{k-d}); u_k = −kp·x_k − kd·ẋ_k (the reference does not move poles)
-    a = np.zeros((2 + d, 2 + d))
-    a[:2, :2] = phi
+    law = np.array([-(kp + ki * T), -kd])                # u_k from (x, ẋ[, I_{k−1}])
+    if ki:
+        phi = np.array([[1.0, T, 0.0], [0.0, 1.0, 0.0], [T, 0.0, 1.0]])   # I_k = I_{k−1} + T·x_k
+        gamma, law = np.append(gamma, 0.0), np.append(law, -ki)
+    n = len(gamma)
+    a = np.zeros((n + d, n + d))
+    a[:n, :n] = phi
     if d == 0:
-        a[:2, :2] -= np.outer(gamma, gain)
+        a[:n, :n] += np.outer(gamma, law)
     else:
-        a[:2, 1 + d] = gamma                             # the oldest command is the one applied
-        a[2, :2] = -gain                                 # the newest enters the delay line
-        for i in range(3, 2 + d):
+        a[:n, n - 1 + d] = gamma                         # the oldest command is the one applied
+        a[n, :n] = law                                   # the newest enters the delay line
+        for i in range(n + 1, n + d):
             a[i, i - 1] = 1.0
     return float(np.max(np.abs(np.linalg.eigvals(a))))

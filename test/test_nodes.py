@@ -165,6 +165,19 @@ def test_bad_controller_parameter_is_rejected_with_a_reason_and_the_old_value_ke
     assert ros_probe.get_parameters("controller_node", list(values)) == before
 
 
+def test_a_pid_integral_gain_that_makes_the_sampled_loop_unstable_is_rejected(
+        ros_graph, ros_probe):
+    """An integral gain of 30,000 with the paper's kp and kd: radius 1.02 on system 1's m."""
+    ros_graph.start("controller_node", SYSTEM1, params={"compensator": "pid"})
+    before = ros_probe.get_parameters("controller_node", ["ki"], timeout=STARTUP)
+    results = ros_probe.set_parameters("controller_node", {"ki": 3e4})
+    assert not results[0].successful
+    assert all(word in results[0].reason for word in ("unstable", "ki 30000", "1.02")), \
+        results[0].reason
+    assert ros_probe.get_parameters("controller_node", ["ki"]) == before
+    assert ros_probe.set_parameters("controller_node", {"ki": 1e3})[0].successful   # stable
+
+
 def test_nominal_mass_zero_switches_the_sampled_loop_check_off(ros_graph, ros_probe):
     ros_graph.start("controller_node", SYSTEM1)
     ros_probe.get_parameters("controller_node", ["kp"], timeout=STARTUP)

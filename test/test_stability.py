@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
+from svm_friction_ros.compensators import PIDController
 from svm_friction_ros.control import PDSVMController
 from svm_friction_ros.friction import LuGreFriction
 from svm_friction_ros.plant import PlantTripped, ServoPlant
@@ -143,6 +144,42 @@ def test_sampled_loop_radius_is_the_growth_rate_of_the_difference_equation(kp, k
         log_norm.append(total)
     growth = math.exp((log_norm[-1] - log_norm[n // 2]) / (n - n // 2))
     assert growth == pytest.approx(sampled_loop_spectral_radius(M, kp, kd, T, delay), abs=2e-3)
+
+
+@pytest.mark.parametrize("delay", [0, 1])
+@pytest.mark.parametrize("kp, kd, ki", [(5.0, 1.0, 6.25), (5.0, 1.0, 3e4), (300.0, 1.5, 3e4),
+                                        (300.0, 1.5, 3e5)])
+def test_pid_radius_is_the_growth_rate_of_the_pid_controller_on_the_inertia(kp, kd, ki, delay):
+    """
+    The PID's eigenvalue answer against the package's PIDController stepped on m·ẍ = u.
+
+    Exact ZOH steps, the command applied `delay` samples late, no clamp; the whole state (x, ẋ,
+    the controller's integral, the commands in flight) rescaled to norm 1 each step.
+    """
+    controller = PIDController(kp, kd, ki, SineReference(amplitude=0.0))
+    x, v, n = 1e-3, 0.0, 4000
+    queue = [0.0] * delay
+    total, log_norm = 0.0, []
+    for k in range(n):
+        queue.append(controller.command(k * T, x, v).torque)
+        u = queue.pop(0)
+        x, v = x + v * T + u * T * T / (2 * M), v + u * T / M
+        norm = math.hypot(x, v, controller.integral, *queue)
+        x, v, queue = x / norm, v / norm, [q / norm for q in queue]
+        controller.integral /= norm
+        total += math.log(norm)
+        log_norm.append(total)
+    growth = math.exp((log_norm[-1] - log_norm[n // 2]) / (n - n // 2))
+    radius = sampled_loop_spectral_radius(M, kp, kd, T, delay, ki=ki)
+    assert growth == pytest.approx(radius, abs=2e-3)
+    assert (growth > 1.0) == (radius > 1.0)
+
+
+def test_pid_radius_approaches_the_continuous_routh_limit_for_a_fast_sample():
+    """m·s³ + kd·s² + kp·s + ki is stable exactly for ki < kp·kd/m (Routh); T = 1 µs is close."""
+    limit = 5.0 * 1.0 / M
+    assert sampled_loop_spectral_radius(M, 5.0, 1.0, 1e-6, ki=0.99 * limit) < 1.0
+    assert sampled_loop_spectral_radius(M, 5.0, 1.0, 1e-6, ki=1.01 * limit) > 1.0
 
 
 def test_a_delayed_command_lowers_the_kd_limit():

@@ -164,7 +164,8 @@ class ControllerNode(Node):
                                       torque_limit=values["torque_limit"])
         stale_timeout = positive("stale_state_timeout", values["stale_state_timeout"])
         max_jump = positive("max_stamp_jump", values["max_stamp_jump"])
-        self._check_sampled_loop(values["kp"], values["kd"], values["nominal_mass"],
+        ki = values["ki"] if name == "pid" else 0.0
+        self._check_sampled_loop(values["kp"], values["kd"], ki, values["nominal_mass"],
                                  values["sample_period"])
         return LiveSettings(controller, name, path, round(stale_timeout * 1e9),
                             round(max_jump * 1e9))
@@ -186,28 +187,32 @@ class ControllerNode(Node):
                              f"a {wanted} model")
         return copy.copy(model)
 
-    def _check_sampled_loop(self, kp: float, kd: float, mass: float, period: float) -> None:
+    def _check_sampled_loop(self, kp: float, kd: float, ki: float, mass: float,
+                            period: float) -> None:
         """
         Refuse gains whose sampled loop is unstable on the nominal inertia.
 
         (The continuous conditions (19)-(20) only bound them from below); warn when one late
-        command — common in realtime on a loaded machine — would make it so.
+        command — common in realtime on a loaded machine — would make it so. `ki`: the PID's
+        integral gain (0 for the other laws).
         """
         period = positive("sample_period", period)
         if non_negative("nominal_mass", mass) == 0.0:
             return
-        radius = sampled_loop_spectral_radius(mass, kp, kd, period)
+        gains = f"kp {kp:g}, kd {kd:g} and ki {ki:g}" if ki else f"kp {kp:g} and kd {kd:g}"
+        radius = sampled_loop_spectral_radius(mass, kp, kd, period, ki=ki)
         if radius >= 1.0:
+            limits = (f"; it needs kd < 2m/T = {2 * mass / period:.4g} and kp < 2kd/T = "
+                      f"{2 * kd / period:.4g}" if not ki else "")
             raise ValueError(
-                f"kp {kp:g} and kd {kd:g} make the sampled loop unstable on nominal_mass {mass:g} "
-                f"kg·m² at sample_period {period:g} s (spectral radius {radius:.4g} >= 1; it "
-                f"needs kd < 2m/T = {2 * mass / period:.4g} and kp < 2kd/T = "
-                f"{2 * kd / period:.4g}); nominal_mass 0 skips this check")
-        late = sampled_loop_spectral_radius(mass, kp, kd, period, delay_samples=1)
+                f"{gains} make the sampled loop unstable on nominal_mass {mass:g} kg·m² at "
+                f"sample_period {period:g} s (spectral radius {radius:.4g} >= 1{limits}); "
+                "nominal_mass 0 skips this check")
+        late = sampled_loop_spectral_radius(mass, kp, kd, period, delay_samples=1, ki=ki)
         if late >= 1.0:
             self.get_logger().warn(
-                f"kp {kp:g}, kd {kd:g}: stable only while every command is fresh; commands one "
-                f"sample late give spectral radius {late:.4g}")
+                f"{gains}: stable only while every command is fresh; commands one sample late "
+                f"give spectral radius {late:.4g}")
 
     def _load_model(self, path: str):
         """
