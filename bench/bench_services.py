@@ -46,7 +46,7 @@ for the other phase. In each phase:
       polls 0.25-2.5 s longer for the node's services to be discovered (timed phase by phase, with
       and without the package's Fast DDS profile, UDP only too), so the median says mostly which
       mode dominated. The requirement is judged by the runs that did not wait
-      (`discovery_delayed`): their median against the idle node's, under the same load. The
+      (`undelayed_sleep_limit`): their median against the idle node's, under the same load. The
       verb has no timeout on the call itself: a node that is discovered and then never answers
       keeps it waiting (killed after 30 s here);
   (c) /diagnostics of plant_node (received by a second node of this process, spun in its own
@@ -115,7 +115,7 @@ LATE = 1.0                             # s: an answer later than this breaks the
 P99_LIMIT = 0.2                        # s
 CLI_MARGIN = 0.2                       # s over the idle node's median
 # rclpy's Client.wait_for_service polls every 0.25 s: a verb run that slept more than half a poll
-# longer than the quietest run of the bench waited for discovery (see discovery_delayed)
+# longer than the quietest run of the bench waited for discovery (see undelayed_sleep_limit)
 DISCOVERY_POLL = 0.25
 MIN_UNDELAYED = 3                      # runs without a discovery wait, to judge a cell by
 PLANT_STATUS = "plant_node: loop"
@@ -688,9 +688,9 @@ def slept(run: dict) -> float:
     return run["seconds"] - run["main_thread_cpu_s"] - run["main_thread_runqueue_s"]
 
 
-def discovery_delayed(runs: list[dict]) -> list[bool]:
+def undelayed_sleep_limit(runs: list[dict]) -> float:
     """
-    Return, per run, whether the verb waited for discovery beyond its fixed 0.5 s spin.
+    Return the longest sleep of a verb run that did not wait for discovery beyond its 0.5 s spin.
 
     The verb sleeps its 0.5 s discovery spin, then polls `wait_for_services` every 0.25 s until
     the node's services are discovered; measured here (the verb's phases timed, against an idle
@@ -698,8 +698,7 @@ def discovery_delayed(runs: list[dict]) -> list[bool]:
     there, the rest not at all. A run that slept more than half a poll longer than the quietest run
     of the bench waited; the others are the ones whose time says what the CPU cost them.
     """
-    quietest = min(slept(run) for run in runs)
-    return [slept(run) > quietest + DISCOVERY_POLL / 2 for run in runs]
+    return min((slept(run) for run in runs), default=math.nan) + DISCOVERY_POLL / 2
 
 
 def summarize(phases: list[dict], variants: list[str]) -> dict:
@@ -710,8 +709,7 @@ def summarize(phases: list[dict], variants: list[str]) -> dict:
     node's exit are pooled as far as they went; the exits are listed with the entry.
     """
     summary = {}
-    every_good = [c for p in phases for c in p.get("cli", []) if c["ok"]]
-    delayed = dict(zip(map(id, every_good), discovery_delayed(every_good))) if every_good else {}
+    sleep_limit = undelayed_sleep_limit([c for p in phases for c in p.get("cli", []) if c["ok"]])
     for variant in variants:
         for loaded in (False, True):
             every = [p for p in phases if p["variant"] == variant and p.get("loaded") == loaded]
@@ -752,6 +750,7 @@ def summarize(phases: list[dict], variants: list[str]) -> dict:
                     "wrong": sum(p["calls"][node]["wrong"] for p in group)}
             cli = [c for p in group for c in p["cli"]]
             good = [c for c in cli if c["ok"]]                # a failed verb's time apart
+            undelayed = [c["seconds"] for c in good if slept(c) <= sleep_limit]
             entry["cli"] = {
                 "runs": len(cli), "failed": len(cli) - len(good),
                 "median_s": median(c["seconds"] for c in good),
@@ -760,8 +759,8 @@ def summarize(phases: list[dict], variants: list[str]) -> dict:
                 "cpu_median_s": median(c["cpu_seconds"] for c in good),
                 "main_thread_runqueue_median_s": median(c["main_thread_runqueue_s"] for c in good),
                 "main_thread_slept_median_s": median(slept(c) for c in good),
-                "undelayed_runs": sum(1 for c in good if not delayed[id(c)]),
-                "undelayed_median_s": median(c["seconds"] for c in good if not delayed[id(c)]),
+                "undelayed_runs": len(undelayed),
+                "undelayed_median_s": median(undelayed),
                 "failures": [f"{c['output']} ({c['seconds']:.1f} s)" for c in cli if not c["ok"]]}
             diag = [p["diagnostics"] for p in group]
             entry["diagnostics"] = {
