@@ -121,6 +121,17 @@ def test_sampled_loop_radius_agrees_with_jury_and_the_closed_form_limits(kp, kd)
     assert (radius < 1.0) == (kd < 2 * M / T and kp < 2 * kd / T)
 
 
+def growth_rate(step, n: int = 4000) -> float:
+    """
+    Return the per-sample growth of a linear loop over the second half of `n` samples.
+
+    `step()` runs one sample, rescales the loop's whole state to norm 1 and returns the norm it
+    had, so the logs of those norms add up to the growth without overflow.
+    """
+    log_norm = np.cumsum([math.log(step()) for _ in range(n)])
+    return math.exp((log_norm[-1] - log_norm[n // 2]) / (n - n // 2))
+
+
 @pytest.mark.parametrize("delay", [0, 1, 3])
 @pytest.mark.parametrize("kp, kd", [(5.0, 1.0), (5.0, 2.5), (300.0, 1.5)])
 def test_sampled_loop_radius_is_the_growth_rate_of_the_difference_equation(kp, kd, delay):
@@ -130,20 +141,20 @@ def test_sampled_loop_radius_is_the_growth_rate_of_the_difference_equation(kp, k
     Exact ZOH steps of m·ẍ = u with u computed from the state `delay` samples before. ‖state‖^(1/n)
     → radius.
     """
-    x, v, n = 1e-3, 0.0, 4000
+    x, v = 1e-3, 0.0
     queue = [0.0] * delay
-    log_norm = []                       # the state is rescaled to norm 1 each step, the log kept
-    total = 0.0
-    for _ in range(n):
+
+    def step() -> float:
+        nonlocal x, v, queue
         queue.append(-kp * x - kd * v)
         u = queue.pop(0)
         x, v = x + v * T + u * T * T / (2 * M), v + u * T / M
         norm = math.hypot(x, v, *queue)
         x, v, queue = x / norm, v / norm, [q / norm for q in queue]
-        total += math.log(norm)
-        log_norm.append(total)
-    growth = math.exp((log_norm[-1] - log_norm[n // 2]) / (n - n // 2))
-    assert growth == pytest.approx(sampled_loop_spectral_radius(M, kp, kd, T, delay), abs=2e-3)
+        return norm
+
+    assert growth_rate(step) == pytest.approx(sampled_loop_spectral_radius(M, kp, kd, T, delay),
+                                              abs=2e-3)
 
 
 @pytest.mark.parametrize("delay", [0, 1])
@@ -157,19 +168,21 @@ def test_pid_radius_is_the_growth_rate_of_the_pid_controller_on_the_inertia(kp, 
     the controller's integral, the commands in flight) rescaled to norm 1 each step.
     """
     controller = PIDController(kp, kd, ki, SineReference(amplitude=0.0))
-    x, v, n = 1e-3, 0.0, 4000
+    x, v, k = 1e-3, 0.0, 0
     queue = [0.0] * delay
-    total, log_norm = 0.0, []
-    for k in range(n):
+
+    def step() -> float:
+        nonlocal x, v, k, queue
         queue.append(controller.command(k * T, x, v).torque)
+        k += 1
         u = queue.pop(0)
         x, v = x + v * T + u * T * T / (2 * M), v + u * T / M
         norm = math.hypot(x, v, controller.integral, *queue)
         x, v, queue = x / norm, v / norm, [q / norm for q in queue]
         controller.integral /= norm
-        total += math.log(norm)
-        log_norm.append(total)
-    growth = math.exp((log_norm[-1] - log_norm[n // 2]) / (n - n // 2))
+        return norm
+
+    growth = growth_rate(step)
     radius = sampled_loop_spectral_radius(M, kp, kd, T, delay, ki=ki)
     assert growth == pytest.approx(radius, abs=2e-3)
     assert (growth > 1.0) == (radius > 1.0)
